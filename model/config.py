@@ -1,0 +1,250 @@
+"""Typed configuration of the S²Fusion model, its sampler and its training.
+
+One `S2FusionConfig` holds every part; `paper()` has the sizes of the paper (for GPUs) and
+`realtime()` small ones for two CPU cores. `to_dict`/`from_dict` round-trip through JSON, and
+`from_dict` names the offending key on bad input, so a checkpoint's config is trusted or refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal, TypeVar, get_type_hints
+
+FEATURE_DIM = 54  # 3 trackers x (rot6d 6 | rotvel6d 6 | pos 3 | vel 3)
+MOTION_DIM = 132  # 22 joints x 6D, joint 0 global
+
+
+@dataclass
+class PriorConfig:
+    """Conditional VAE: encoder over [motion ‖ condition] tokens, decoder from z + condition."""
+
+    d_model: int = 256
+    enc_layers: int = 9
+    dec_layers: int = 9
+    n_heads: int = 4
+    ff_dim: int = 1024
+    dropout: float = 0.1
+    activation: Literal["gelu", "relu"] = "gelu"
+    latent_dim: int = 256
+
+
+@dataclass
+class PaeConfig:
+    """Periodic autoencoder (DeepPhase) over the 54-d tracker signal."""
+
+    channels: int = 6  # h latent periodic channels
+    hidden: int = 64  # intermediate conv channels
+    kernel: int = 25  # temporal kernel (odd)
+
+
+@dataclass
+class DenoiserConfig:
+    d_model: int = 256
+    n_layers: int = 8
+    n_heads: int = 4
+    ff_dim: int = 1024
+    dropout: float = 0.1
+    activation: Literal["gelu", "relu"] = "gelu"
+
+
+@dataclass
+class SceneConfig:
+    """Scene crop around the head (world metres) and the encoder's sizes."""
+
+    out_dim: int = 256
+    n_points: int = 4096
+    half_width: float = 1.0  # ±1 m horizontally around the head
+    below: float = 2.0  # down to 2 m below the head, so the floor is inside
+    above: float = 0.2
+    cache_region: float = 0.25  # re-encode once the head leaves a cell of this size (m)
+
+
+@dataclass
+class DiffusionConfig:
+    timesteps: int = 1000  # T for training
+    schedule: Literal["cosine", "linear"] = "cosine"
+    steps: int = 10  # K respaced sampling steps
+    t_start: int = 400  # jump-start: prior sample noised to this t (< timesteps)
+
+
+@dataclass
+class GuidanceConfig:
+    penetration: bool = True
+    k: int = 4
+    radius: float = 0.02
+    alpha: float = 0.1
+    phase: bool = True
+    beta: float = 0.01
+    eta: float = 1.0
+
+
+@dataclass
+class BaselineConfig:
+    """AvatarPoser-style direct regressor, for comparison."""
+
+    d_model: int = 256
+    n_layers: int = 3
+    n_heads: int = 8
+    ff_dim: int = 1024
+    dropout: float = 0.1
+
+
+@dataclass
+class TrainConfig:
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    batch_size: int = 64
+    grad_clip: float = 1.0
+    steps_pae: int = 2000
+    steps_prior: int = 20000
+    steps_denoiser: int = 40000
+    steps_baseline: int = 20000
+    w_kl: float = 0.002
+    w_rec: float = 1.0
+    w_fk: float = 0.5  # prior's FK geometric loss
+    w_simple: float = 1.0
+    w_fk_denoiser: float = 1.0  # paper eq. (10): L_simple + L_geometric
+    seed: int = 0
+
+
+@dataclass
+class S2FusionConfig:
+    name: str = "paper"
+    window: int = 120  # N frames at fps
+    stride: int = 10  # frames published per sampler run
+    fps: float = 30.0
+    remove_yaw: bool = False  # normalise the window's head yaw away (then rotate back)
+    use_prior: bool = True  # jump-start from the prior; else from Gaussian noise at t_start
+    use_scene: bool = True
+    use_pae: bool = True
+    prior: PriorConfig = field(default_factory=PriorConfig)
+    pae: PaeConfig = field(default_factory=PaeConfig)
+    denoiser: DenoiserConfig = field(default_factory=DenoiserConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the field when the configuration cannot work."""
+        if self.window < 2:
+            raise ValueError(f"window must be >= 2, got {self.window}")
+        if not 1 <= self.stride <= self.window:
+            raise ValueError(f"stride must be in [1, window={self.window}], got {self.stride}")
+        d = self.diffusion
+        if not 0 < d.t_start < d.timesteps:
+            raise ValueError(f"diffusion.t_start must be in (0, {d.timesteps}), got {d.t_start}")
+        if not 1 <= d.steps <= d.t_start:
+            raise ValueError(f"diffusion.steps must be in [1, t_start={d.t_start}], got {d.steps}")
+        for part in ("prior", "denoiser", "baseline"):
+            sub = getattr(self, part)
+            if sub.d_model % sub.n_heads:
+                raise ValueError(f"{part}.d_model must be divisible by {part}.n_heads")
+        if self.pae.kernel % 2 == 0:
+            raise ValueError(f"pae.kernel must be odd, got {self.pae.kernel}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> S2FusionConfig:
+        return _build(cls, data, "config")
+
+
+T = TypeVar("T")
+
+
+def _build(cls: type[T], data: Any, where: str) -> T:
+    """Instantiate dataclass `cls` from a plain dict, checking keys and value types."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected an object, got {type(data).__name__}")
+    hints = get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {unknown}")
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        kwargs[key] = _convert(hints[key], value, f"{where}.{key}")
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise ValueError(f"{where}: {exc}") from exc
+
+
+def _convert(hint: Any, value: Any, where: str) -> Any:
+    if dataclasses.is_dataclass(hint):
+        return _build(hint, value, where)  # type: ignore[arg-type]
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{where}: expected a boolean, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{where}: expected a string, got {value!r}")
+        return value
+    choices = getattr(hint, "__args__", None)
+    if choices is not None and value not in choices:  # a Literal
+        raise ValueError(f"{where}: expected one of {list(choices)}, got {value!r}")
+    return value
+
+
+def paper() -> S2FusionConfig:
+    """The paper's sizes: d 256, 9-layer VAE, denoiser 256 x 8 layers x 4 heads, ff 1024, GELU."""
+    return S2FusionConfig(name="paper")
+
+
+def realtime() -> S2FusionConfig:
+    """Small widths, few steps: one session inside its 30 Hz frame budget on two CPU cores."""
+    return S2FusionConfig(
+        name="realtime",
+        stride=10,
+        prior=PriorConfig(d_model=128, enc_layers=3, dec_layers=3, ff_dim=512, latent_dim=128),
+        pae=PaeConfig(channels=6, hidden=32, kernel=25),
+        denoiser=DenoiserConfig(d_model=128, n_layers=4, n_heads=4, ff_dim=512),
+        scene=SceneConfig(out_dim=128, n_points=1024),
+        diffusion=DiffusionConfig(steps=2, t_start=200),
+        baseline=BaselineConfig(d_model=128, n_layers=3, n_heads=4, ff_dim=512),
+        train=TrainConfig(
+            steps_pae=1000, steps_prior=4000, steps_denoiser=8000, steps_baseline=4000
+        ),
+    )
+
+
+def tiny() -> S2FusionConfig:
+    """Test sizes (d 32, 1 layer, short window): for unit tests only."""
+    return S2FusionConfig(
+        name="tiny",
+        window=16,
+        stride=4,
+        prior=PriorConfig(d_model=32, enc_layers=1, dec_layers=1, ff_dim=64, latent_dim=16),
+        pae=PaeConfig(channels=3, hidden=8, kernel=5),
+        denoiser=DenoiserConfig(d_model=32, n_layers=1, n_heads=2, ff_dim=64, dropout=0.0),
+        scene=SceneConfig(out_dim=32, n_points=128),
+        diffusion=DiffusionConfig(timesteps=100, steps=3, t_start=40),
+        baseline=BaselineConfig(d_model=32, n_layers=1, n_heads=2, ff_dim=64),
+        train=TrainConfig(batch_size=4, steps_pae=10, steps_prior=10, steps_denoiser=10),
+    )
+
+
+CONFIGS = {"paper": paper, "realtime": realtime, "tiny": tiny}
+
+
+def get_config(name: str) -> S2FusionConfig:
+    try:
+        return CONFIGS[name]()
+    except KeyError:
+        raise ValueError(f"unknown config {name!r}; expected one of {sorted(CONFIGS)}") from None
