@@ -187,12 +187,14 @@ def rotation_between(u: Tensor, v: Tensor) -> Tensor:
     axis = torch.linalg.cross(u, v, dim=-1)
     w = 1.0 + (u * v).sum(-1, keepdim=True)
     # Antiparallel: rotate π about any axis orthogonal to u.
-    ortho = torch.linalg.cross(u, torch.tensor([1.0, 0.0, 0.0], dtype=u.dtype).expand_as(u), dim=-1)
-    ortho2 = torch.linalg.cross(
-        u, torch.tensor([0.0, 1.0, 0.0], dtype=u.dtype).expand_as(u), dim=-1
-    )
+    ex = torch.tensor([1.0, 0.0, 0.0], dtype=u.dtype, device=u.device).expand_as(u)
+    ey = torch.tensor([0.0, 1.0, 0.0], dtype=u.dtype, device=u.device).expand_as(u)
+    ortho = torch.linalg.cross(u, ex, dim=-1)
+    ortho2 = torch.linalg.cross(u, ey, dim=-1)
     ortho = torch.where(ortho.norm(dim=-1, keepdim=True) < 1e-6, ortho2, ortho)
-    anti = w < 1e-9
+    # Only (numerically) exact antiparallel pairs: w = 1 + cos θ ≈ (π − θ)²/2, so a fixed 1e-9
+    # would send pairs up to 4.5e-5 rad from antiparallel to exactly −u.
+    anti = w < torch.finfo(w.dtype).eps
     q = torch.where(
         anti, torch.cat([normalize(ortho), torch.zeros_like(w)], -1), torch.cat([axis, w], -1)
     )
