@@ -39,6 +39,8 @@ __all__ = [
     "denormalize_positions",
     "denormalize_rotations",
     "heading_yaw",
+    "normalize_positions",
+    "normalize_rotations",
     "normalize_window",
     "sliding_windows",
     "tracker_features",
@@ -173,6 +175,24 @@ def _lift(t: Tensor, batch_dims: int, total_dims: int, tail: int) -> Tensor:
             f"values with {total_dims} dims cannot hold the window frame's {batch_dims} batch dims"
         )
     return t.reshape(*t.shape[:batch_dims], *([1] * extra), *t.shape[batch_dims:])
+
+
+def normalize_positions(pos: Tensor, frame: WindowFrame) -> Tensor:
+    """World positions (..., *, 3) (scene points, joints) → the window's model frame."""
+    batch = frame.origin.dim() - 1
+    pos = pos - _lift(frame.origin, batch, pos.dim(), 1).to(pos)
+    if frame.yaw is None:
+        return pos
+    turn = _lift(yaw_matrix(-frame.yaw), batch, pos.dim() + 1, 2).to(pos)
+    return (turn @ pos.unsqueeze(-1)).squeeze(-1)
+
+
+def normalize_rotations(global_rot: Tensor, frame: WindowFrame) -> Tensor:
+    """World global rotations (..., *, 3, 3) (e.g. a published root orientation) → model frame."""
+    if frame.yaw is None:
+        return global_rot
+    turn = _lift(yaw_matrix(-frame.yaw), frame.yaw.dim(), global_rot.dim(), 2)
+    return turn.to(global_rot) @ global_rot
 
 
 def denormalize_rotations(global_rot: Tensor, frame: WindowFrame) -> Tensor:

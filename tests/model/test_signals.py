@@ -18,6 +18,8 @@ from model.signals import (
     denormalize_positions,
     denormalize_rotations,
     heading_yaw,
+    normalize_positions,
+    normalize_rotations,
     normalize_window,
     sliding_windows,
     tracker_features,
@@ -172,6 +174,12 @@ def test_normalize_denormalize_round_trip(seed: int, remove_yaw: bool) -> None:
     # Root translation (..., T, 3) and one root orientation per frame (..., T, 3, 3) broadcast too.
     torch.testing.assert_close(denormalize_positions(pos_n[:, :, 0], frame), pos[:, :, 0])
     torch.testing.assert_close(denormalize_rotations(rot_n[:, :, 0], frame), rots[:, :, 0])
+    # The forward maps agree with normalize_window, for any points (e.g. a scene crop).
+    torch.testing.assert_close(normalize_positions(pos, frame), pos_n)
+    torch.testing.assert_close(normalize_rotations(rots, frame), rot_n)
+    cloud = torch.randn(2, 50, 3, generator=g, dtype=torch.float64)
+    back = denormalize_positions(normalize_positions(cloud, frame), frame)
+    torch.testing.assert_close(back, cloud)
 
 
 def test_denormalize_rejects_too_few_dims() -> None:
