@@ -52,6 +52,7 @@ class ErrorKind(enum.StrEnum):
     UNKNOWN_SENSOR = "unknown_sensor"
     DISCONNECT = "disconnect"
     IO = "io"
+    OVERFLOW = "overflow"  # a bounded queue dropped its oldest sample (consumer lagging)
 
 
 @dataclass(frozen=True, slots=True)

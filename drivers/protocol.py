@@ -271,9 +271,14 @@ def _text_fields_to_payload(f: Sequence[bytes]) -> PosePayload:
     if not (0 <= sensor < 256 and 0 <= seq < 256 and 0 <= t_us < U32_MOD and 0 <= buttons < 256):
         raise ProtocolError(ErrorKind.FRAMING, "integer field out of range in $POSE line")
     return PosePayload(
-        t_us, seq, sensor, 0, (vals[0], vals[1], vals[2]), (vals[3], vals[4], vals[5], vals[6]),
+        t_us,
+        seq,
+        sensor,
+        0,
+        (vals[0], vals[1], vals[2]),
+        (vals[3], vals[4], vals[5], vals[6]),
         buttons,
-    )  # fmt: skip
+    )
 
 
 _F32 = struct.Struct("<f")
