@@ -197,7 +197,8 @@ def compute_all(
     Rotations (pred and gt) give `mpjre_deg`, `mpjre_agrol_deg`. Joints (pred and gt, ≥ 4 frames)
     give `mpjpe_mm`, `mpjve_mm_s`, `hand_pe_mm`, `upper_pe_mm`, `lower_pe_mm`, `root_pe_mm`,
     `jitter_m_s3`, `jitter_1e2_m_s3` (the papers' /100 form), `gt_jitter_m_s3`, `fs_mm`,
-    `gt_fs_mm`, `penetration_pct`, `gt_penetration_pct`; with `seams`, `seam_jump_mm`.
+    `gt_fs_mm`, `penetration_pct`, `gt_penetration_pct`; with `seams`, `seam_jump_mm` and
+    `gt_seam_jump_mm` (the same measure on the ground truth, its noise floor).
     """
     out: dict[str, float] = {}
     if (pred_rot is None) != (gt_rot is None) or (pred_joints is None) != (gt_joints is None):
@@ -222,6 +223,9 @@ def compute_all(
         out["gt_penetration_pct"] = 100.0 * penetration_rate(g, floor_height, signed_distance)
         if seams is not None:
             out["seam_jump_mm"] = seam_jump_mm(p, seams)
+            # The truth at the same seams: the jump a seamless prediction would still show, since
+            # the motion's own speed differs between seam and non-seam steps.
+            out["gt_seam_jump_mm"] = seam_jump_mm(g, seams)
     elif seams is not None:
         raise ValueError("seam_jump_mm needs pred_joints")
     if not out:

@@ -203,6 +203,7 @@ def test_compute_all_keys_carry_units() -> None:
     assert all(key.endswith(units) for key in out)
     assert {"mpjre_deg", "mpjre_agrol_deg", "fs_mm", "penetration_pct", "seam_jump_mm"} <= set(out)
     assert all(isinstance(v, float) for v in out.values())
+    assert out["seam_jump_mm"] == pytest.approx(out["gt_seam_jump_mm"])  # a constant offset
 
 
 def test_compute_all_rejects_bad_input() -> None:
