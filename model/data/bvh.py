@@ -256,11 +256,28 @@ def _diagnose(numbered: list[tuple[int, str]], width: int, source: str) -> None:
                 ) from None
 
 
+def local_rotations(joints: list[BvhJoint], data: np.ndarray) -> np.ndarray:
+    """(T, J, 3, 3) joint rotations from the channels; one Euler call per distinct axis order."""
+    t = data.shape[0]
+    local = np.broadcast_to(np.eye(3), (t, len(joints), 3, 3)).copy()
+    by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
+    for j, joint in enumerate(joints):
+        rot_channels = [(axis, col) for kind, axis, col in joint.channels if kind == "r"]
+        if rot_channels:
+            order = "".join("XYZ"[axis] for axis, _ in rot_channels)
+            members, cols = by_order.setdefault(order, ([], []))
+            members.append(j)
+            cols.append([col for _, col in rot_channels])
+    for order, (members, cols) in by_order.items():
+        local[:, members] = rot.euler_to_matrix(data[:, np.array(cols)], order)
+    return local
+
+
 def forward_kinematics(joints: list[BvhJoint], data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Global positions (T, J, 3) in file units and global rotations (T, J, 3, 3)."""
     t = data.shape[0]
     positions = np.empty((t, len(joints), 3))
-    rotations = np.empty((t, len(joints), 3, 3))
+    rotations = local_rotations(joints, data)  # made global in place, parents first
     for j, joint in enumerate(joints):
         local_t = np.broadcast_to(joint.offset, (t, 3))
         pos_channels = [(axis, col) for kind, axis, col in joint.channels if kind == "p"]
@@ -268,20 +285,13 @@ def forward_kinematics(joints: list[BvhJoint], data: np.ndarray) -> tuple[np.nda
             local_t = local_t.copy()
             for axis, col in pos_channels:
                 local_t[:, axis] = data[:, col]
-        rot_channels = [(axis, col) for kind, axis, col in joint.channels if kind == "r"]
-        if rot_channels:
-            order = "".join("XYZ"[axis] for axis, _ in rot_channels)
-            local_r = rot.euler_to_matrix(data[:, [col for _, col in rot_channels]], order)
-        else:
-            local_r = np.broadcast_to(np.eye(3), (t, 3, 3))
         p = joint.parent
         if p < 0:
             positions[:, j] = local_t
-            rotations[:, j] = local_r
         else:
             parent_r = rotations[:, p]
             positions[:, j] = positions[:, p] + np.einsum("tij,tj->ti", parent_r, local_t)
-            rotations[:, j] = parent_r @ local_r
+            rotations[:, j] = parent_r @ rotations[:, j]
     return positions, rotations
 
 

@@ -258,9 +258,11 @@ def test_not_gzip_and_cut_gzip(tmp_path: Path) -> None:
 
 @pytest.mark.shared_data
 def test_real_bandai_clips(shared_data: Path) -> None:
-    files = sorted((shared_data / "mocap" / "bandai-namco-1" / "bvh").glob("*.bvh.gz"))
-    assert files
-    for path in files[:: max(1, len(files) // 4)][:4]:
+    mocap = shared_data / "mocap"
+    files = sorted((mocap / "bandai-namco-1" / "bvh").glob("*.bvh.gz"))
+    more = sorted((mocap / "bandai-namco-2" / "bvh").glob("*.bvh.gz"))
+    assert files and more
+    for path in [*files[:: len(files) // 3][:3], more[len(more) // 2]]:
         clip = read_bvh(path)
         assert len(clip.joint_names) == 22 and clip.fps == 30.0
         assert clip.units_guess == "cm" and clip.meta["length_scale"] == "0.01"
