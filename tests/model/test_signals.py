@@ -160,6 +160,12 @@ def test_heading_when_looking_straight_down() -> None:
     # Forward axis vertical: the heading comes from the (horizontal) left axis.
     down = yaw_matrix(torch.tensor(0.7, dtype=torch.float64)) @ _rot_x(math.pi / 2)
     assert float(heading_yaw(down)) == pytest.approx(0.7)
+    # Exactly vertical forward (or exactly vertical left axis): still a finite gradient.
+    roll = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    for m in (_rot_x(math.pi / 2), roll):
+        m = m.clone().requires_grad_(True)
+        heading_yaw(m).backward()
+        assert m.grad is not None and torch.isfinite(m.grad).all()
 
 
 @given(seed=st.integers(0, 10_000), remove_yaw=st.booleans())
