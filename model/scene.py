@@ -284,11 +284,15 @@ def crop_scene(
     rng = np.random.default_rng(0) if rng is None else rng
     if origin is None:
         origin = np.array([heads[0, 0], 0.0, heads[0, 2]], dtype=np.float32)
-    picks = sorted({*range(0, len(heads), max(1, every)), len(heads) - 1})
-    inside = np.zeros(len(pts), dtype=bool)
-    for i in picks:
-        inside |= crop_box_mask(pts, heads[i], half_width, below, above)
-    idx = np.flatnonzero(inside)
+    picks = heads[sorted({*range(0, len(heads), max(1, every)), len(heads) - 1})]
+    # One pass for the union's bounding box, then the exact boxes on that subset only.
+    lo = picks.min(axis=0) - [half_width, below, half_width]
+    hi = picks.max(axis=0) + [half_width, above, half_width]
+    cand = np.flatnonzero(((pts >= lo) & (pts <= hi)).all(axis=1))
+    inside = np.zeros(len(cand), dtype=bool)
+    for head in picks:
+        inside |= crop_box_mask(pts[cand], head, half_width, below, above)
+    idx = cand[inside]
     if len(idx) == 0:
         dist = np.linalg.norm(pts - heads[0], axis=1)
         idx = np.argsort(dist)[:n_points]

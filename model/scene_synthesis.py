@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 from model.scene import Scene
 
@@ -40,6 +41,17 @@ class SynthesisConfig:
 EVAL_SYNTHESIS = SynthesisConfig(world_offset=0.0, random_yaw=False)
 
 
+class Swept:
+    """The body's swept volume as its joint positions, with a KD-tree for the clearance tests."""
+
+    def __init__(self, joints: np.ndarray) -> None:
+        self.points = np.asarray(joints, dtype=np.float64).reshape(-1, 3)
+        self.tree = cKDTree(self.points)
+
+    def near(self, center: np.ndarray, radius: float) -> np.ndarray:
+        return self.points[self.tree.query_ball_point(center, radius)]
+
+
 @dataclass(frozen=True)
 class Box:
     """An upright box: center (3,) world, half extents (3,), yaw about +Y (radians)."""
@@ -55,9 +67,11 @@ class Box:
             [c * d[..., 0] - s * d[..., 2], d[..., 1], s * d[..., 0] + c * d[..., 2]], -1
         )
 
-    def clear_of(self, joints: np.ndarray, clearance: float) -> bool:
+    def clear_of(self, joints: np.ndarray | Swept, clearance: float) -> bool:
         """True when no joint lies within `clearance` of the box (box dilated, per axis)."""
-        local = np.abs(self.to_local(joints.reshape(-1, 3)))
+        swept = joints if isinstance(joints, Swept) else Swept(joints)
+        near = swept.near(self.center, float(np.linalg.norm(self.half)) + clearance)
+        local = np.abs(self.to_local(near))
         inside = (local <= self.half + clearance).all(axis=1)
         return not bool(inside.any())
 
@@ -111,10 +125,15 @@ def contact_height(joints: np.ndarray, percentile: float = 5.0) -> float:
 
 
 def synthesize_scene(
-    joints: np.ndarray, rng: np.random.Generator, cfg: SynthesisConfig = SynthesisConfig()
+    joints: np.ndarray,
+    rng: np.random.Generator,
+    cfg: SynthesisConfig = SynthesisConfig(),
+    *,
+    with_mesh: bool = True,
 ) -> SynthScene:
     """A scene around `joints` (T, 22, 3) in the motion's own world, then moved by a random
-    WorldTransform: the returned scene is in the transformed world; apply `transform` to the motion.
+    WorldTransform: the returned scene is in the transformed world; apply `transform` to the
+    motion. with_mesh=False skips the closed mesh (signed distance): training needs points only.
     """
     joints = np.asarray(joints, dtype=np.float64)
     if joints.ndim != 3 or joints.shape[1:] != (22, 3) or len(joints) == 0:
@@ -122,23 +141,17 @@ def synthesize_scene(
     floor = contact_height(joints, cfg.contact_percentile)
     lo = joints[..., [0, 2]].reshape(-1, 2).min(axis=0) - cfg.margin
     hi = joints[..., [0, 2]].reshape(-1, 2).max(axis=0) + cfg.margin
-    boxes = _place_furniture(joints, floor, lo, hi, rng, cfg)
+    swept = Swept(joints)
+    boxes = _place_furniture(joints, swept, floor, lo, hi, rng, cfg)
     if rng.random() < cfg.wall_prob:
-        boxes += _place_walls(joints, floor, lo, hi, rng, cfg)
+        boxes += _place_walls(joints, swept, floor, lo, hi, rng, cfg)
     points = [_floor_points(floor, lo, hi, rng, cfg.density)]
     points += [_box_points(b, rng, cfg.density) for b in boxes]
-    slab = Box(
-        center=np.array([(lo[0] + hi[0]) / 2, floor - SLAB_THICKNESS / 2, (lo[1] + hi[1]) / 2]),
-        half=np.array([(hi[0] - lo[0]) / 2, SLAB_THICKNESS / 2, (hi[1] - lo[1]) / 2]),
-        yaw=0.0,
-    )
-    mesh = trimesh.util.concatenate([slab.mesh()] + [b.mesh() for b in boxes])
-    assert isinstance(mesh, trimesh.Trimesh)
     tf = WorldTransform(
         yaw=float(rng.uniform(-np.pi, np.pi)) if cfg.random_yaw else 0.0,
         offset_y=float(rng.uniform(-cfg.world_offset, cfg.world_offset)),
     )
-    mesh.apply_transform(_affine(tf))
+    mesh = _closed_mesh(floor, lo, hi, boxes, tf) if with_mesh else None
     scene = Scene(
         points=tf.points(np.concatenate(points)).astype(np.float32),
         floor_height=floor + tf.offset_y,
@@ -164,15 +177,27 @@ def with_offset(base: SynthScene, offset_y: float) -> SynthScene:
     return SynthScene(scene=moved, transform=tf, boxes=base.boxes)
 
 
-def _affine(tf: WorldTransform) -> np.ndarray:
+def _closed_mesh(
+    floor: float, lo: np.ndarray, hi: np.ndarray, boxes: list[Box], tf: WorldTransform
+) -> trimesh.Trimesh:
+    """Floor slab (its top at the floor) and every box, moved by `tf`."""
+    slab = Box(
+        center=np.array([(lo[0] + hi[0]) / 2, floor - SLAB_THICKNESS / 2, (lo[1] + hi[1]) / 2]),
+        half=np.array([(hi[0] - lo[0]) / 2, SLAB_THICKNESS / 2, (hi[1] - lo[1]) / 2]),
+        yaw=0.0,
+    )
+    mesh = trimesh.util.concatenate([slab.mesh()] + [b.mesh() for b in boxes])
+    assert isinstance(mesh, trimesh.Trimesh)
     m = np.eye(4)
     m[:3, :3] = tf.matrix
     m[1, 3] = tf.offset_y
-    return m
+    mesh.apply_transform(m)
+    return mesh
 
 
 def _place_furniture(
     joints: np.ndarray,
+    swept: Swept,
     floor: float,
     lo: np.ndarray,
     hi: np.ndarray,
@@ -194,7 +219,7 @@ def _place_furniture(
         xz = anchor[[0, 2]] + dist * np.array([np.cos(ang), np.sin(ang)])
         xz = np.clip(xz, lo + half[[0, 2]].max(), hi - half[[0, 2]].max())
         box = Box(np.array([xz[0], floor + half[1], xz[1]]), half, float(rng.uniform(0, np.pi)))
-        if box.clear_of(joints, cfg.clearance) and all(_apart(box, b) for b in boxes):
+        if box.clear_of(swept, cfg.clearance) and all(_apart(box, b) for b in boxes):
             boxes.append(box)
     return boxes
 
@@ -208,6 +233,7 @@ def _apart(a: Box, b: Box) -> bool:
 
 def _place_walls(
     joints: np.ndarray,
+    swept: Swept,
     floor: float,
     lo: np.ndarray,
     hi: np.ndarray,
@@ -233,7 +259,7 @@ def _place_walls(
         c[2 if axis == 0 else 0] = mid
         half = np.array([0.05, 1.25, length]) if axis == 0 else np.array([length, 1.25, 0.05])
         wall = Box(c, half, 0.0)
-        if wall.clear_of(joints, cfg.clearance):
+        if wall.clear_of(swept, cfg.clearance):
             walls.append(wall)
     return walls
 
@@ -247,11 +273,15 @@ def _floor_points(
 
 
 def _box_points(box: Box, rng: np.random.Generator, density: float) -> np.ndarray:
-    """Area-weighted samples on the five visible faces (the bottom rests on the floor)."""
-    mesh = box.mesh()
-    visible = mesh.face_normals[:, 1] > -0.9
-    area = float(mesh.area_faces[visible].sum())
-    n = max(1, int(density * area))
-    weights = np.where(visible, mesh.area_faces, 0.0)
-    pts, _ = trimesh.sample.sample_surface(mesh, n, face_weight=weights, seed=rng)
-    return np.asarray(pts)
+    """Uniform samples on the five visible faces (the bottom rests on the floor), by area."""
+    hx, hy, hz = box.half
+    # Each face: (fixed axis, sign, the two free axes); areas in the same order.
+    faces = [(1, 1.0, 0, 2), (0, 1.0, 1, 2), (0, -1.0, 1, 2), (2, 1.0, 0, 1), (2, -1.0, 0, 1)]
+    areas = np.array([4 * hx * hz, 4 * hy * hz, 4 * hy * hz, 4 * hx * hy, 4 * hx * hy])
+    n = max(1, int(density * areas.sum()))
+    counts = rng.multinomial(n, areas / areas.sum())
+    local = rng.uniform(-1.0, 1.0, size=(n, 3)) * box.half
+    ends = np.cumsum(counts)
+    for (axis, sign, _, _), a, b in zip(faces, ends - counts, ends, strict=True):
+        local[a:b, axis] = sign * box.half[axis]
+    return local @ yaw_matrix(box.yaw).T + box.center

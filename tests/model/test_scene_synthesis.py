@@ -120,3 +120,16 @@ def _winding_inside(mesh: object, q: np.ndarray) -> np.ndarray:
 def test_bad_joints_shape() -> None:
     with pytest.raises(ValueError, match=r"joints must be \(T, 22, 3\)"):
         synthesize_scene(np.zeros((10, 21, 3)), np.random.default_rng(0))
+
+
+def test_box_points_lie_on_visible_faces() -> None:
+    from model.scene_synthesis import _box_points
+
+    box = Box(center=np.array([0.5, 0.4, 0.0]), half=np.array([0.3, 0.4, 0.6]), yaw=1.1)
+    pts = _box_points(box, np.random.default_rng(0), density=2000.0)
+    local = np.abs(box.to_local(pts))
+    on_face = np.isclose(local, box.half, atol=1e-9).any(axis=1)
+    assert on_face.all() and (local <= box.half + 1e-9).all()
+    assert (box.to_local(pts)[:, 1] > -box.half[1] + 1e-9).all()  # no bottom-face samples
+    top = np.isclose(box.to_local(pts)[:, 1], box.half[1])
+    assert top.mean() == pytest.approx(0.36 / 1.8, abs=0.03)  # top area share of the 5 faces

@@ -1,0 +1,155 @@
+"""Training data cache, clip-level split, and windows → Batch in the window frame."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from model.config import get_config
+from model.dataset import (
+    MotionCache,
+    WindowDataset,
+    build_cache,
+    clip_stratum,
+    split_clips,
+    window_index,
+)
+from model.rotations import rot6d_to_matrix
+from model.scene_synthesis import contact_height
+from model.skeleton import NUM_JOINTS, forward_kinematics, load_body
+
+CMU = Path(__file__).resolve().parents[2] / "assets" / "cmu"
+
+
+@pytest.fixture(scope="module")
+def mocap_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Three copies of the bundled walk (three 'clips') plus its skeleton."""
+    d = tmp_path_factory.mktemp("mocap")
+    shutil.copy(CMU / "02.asf", d / "02.asf")
+    for i in (1, 2, 3):
+        shutil.copy(CMU / "02_01.amc.gz", d / f"02_0{i}.amc.gz")
+    return d
+
+
+@pytest.fixture(scope="module")
+def cache(mocap_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> MotionCache:
+    return build_cache([mocap_dir], tmp_path_factory.mktemp("cache"), log=lambda m: None)
+
+
+def test_cache_hit_on_second_build(mocap_dir: Path, tmp_path: Path) -> None:
+    logs: list[str] = []
+    first = build_cache([mocap_dir], tmp_path, log=logs.append)
+    assert any("wrote" in m for m in logs) and not any("cache hit" in m for m in logs)
+    assert any("3/3 clips read" in m for m in logs)  # progress output
+    logs.clear()
+    second = build_cache([mocap_dir], tmp_path, log=logs.append)
+    assert any("cache hit" in m for m in logs)
+    assert len(list(tmp_path.glob("motion-*.npz"))) == 1
+    assert np.array_equal(first.local6d, second.local6d)
+    assert first.names == second.names == ["02_01", "02_02", "02_03"]
+    # A different file list is a different cache.
+    build_cache([mocap_dir / "02_01.amc.gz"], tmp_path, log=logs.append)
+    assert len(list(tmp_path.glob("motion-*.npz"))) == 2
+
+
+def test_cache_contents(cache: MotionCache) -> None:
+    assert cache.num_clips == 3
+    n = cache.clip_length(0)
+    assert 80 <= n <= 90  # 343 frames at 120 Hz resampled to 30 Hz
+    assert cache.local6d.shape == (3 * n, 132) and cache.root.shape == (3 * n, 3)
+    assert cache.local6d.dtype == np.float32
+    assert np.array_equal(cache.local6d[:n], cache.local6d[n : 2 * n])
+
+
+def test_bad_files_are_skipped_and_counted(mocap_dir: Path, tmp_path: Path) -> None:
+    d = tmp_path / "mixed"
+    shutil.copytree(mocap_dir, d)
+    (d / "02_09.amc.gz").write_bytes(b"not gzip")
+    logs: list[str] = []
+    c = build_cache([d], tmp_path / "cache", log=logs.append)
+    assert c.num_clips == 3 and len(c.skipped) == 1 and "02_09.amc.gz" in c.skipped[0]
+    assert any("skipped" in m and "02_09" in m for m in logs)
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "x.bvh").write_text("HIERARCHY\n")
+    with pytest.raises(ValueError, match="none of the 1 mocap files"):
+        build_cache([bad], tmp_path / "cache", log=logs.append)
+    with pytest.raises(ValueError, match="no mocap files"):
+        build_cache([tmp_path / "cache"], tmp_path / "cache", log=logs.append)
+
+
+def test_split_is_by_clip_stratified_and_seeded() -> None:
+    strata = [f"s{k}" for k in range(3) for _ in range(10)]
+    val = split_clips(strata, 0.2, seed=5)
+    assert val.sum() == 6
+    per = [int(val[k * 10 : (k + 1) * 10].sum()) for k in range(3)]
+    assert per == [2, 2, 2]  # every stratum represented in proportion
+    assert np.array_equal(val, split_clips(strata, 0.2, seed=5))
+    assert not np.array_equal(val, split_clips(strata, 0.2, seed=6))
+    assert split_clips(strata, 0.0, seed=0).sum() == 0
+    with pytest.raises(ValueError, match="val fraction"):
+        split_clips(strata, 1.0, seed=0)
+
+
+def test_labels_give_strata(tmp_path: Path) -> None:
+    (tmp_path / "bvh").mkdir()
+    (tmp_path / "labels.json").write_text('{"a_walk_001": {"content": 2, "style": 5}}')
+    assert clip_stratum(tmp_path / "bvh" / "a_walk_001.bvh.gz").endswith("content=2/style=5")
+    assert clip_stratum(tmp_path / "bvh" / "other.bvh.gz") == "bvh"
+
+
+def test_dataset_windows_never_share_clips(cache: MotionCache) -> None:
+    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.34, seed=0, stride=4)
+    train_clips, val_clips = set(ds.train.clip.tolist()), set(ds.val.clip.tolist())
+    assert len(val_clips) == 1 and len(train_clips) == 2 and not train_clips & val_clips
+    n = cache.clip_length(0)
+    per_clip = len(range(0, n - 16 + 1, 4)) + (1 if (n - 16) % 4 else 0)
+    assert len(ds.train) == 2 * per_clip
+
+
+def test_short_clip_window_is_padded_and_masked(cache: MotionCache) -> None:
+    idx = window_index(cache, np.array([0]), window=120, stride=10)
+    n = cache.clip_length(0)
+    assert idx.start.tolist() == [n - 120]  # one window, start padded
+    ds = WindowDataset(cache, get_config("realtime"), val_fraction=0.0)
+    b = ds.batch(idx.clip, idx.start, np.random.default_rng(0), scene=False)
+    assert b.mask.shape == (1, 120)
+    assert (~b.mask[0, : 120 - n]).all() and b.mask[0, 120 - n :].all()
+
+
+def test_batch_is_consistent_in_the_window_frame(cache: MotionCache) -> None:
+    cfg = get_config("tiny")
+    ds = WindowDataset(cache, cfg, val_fraction=0.0, stride=4)
+    b = ds.sample("train", 6, np.random.default_rng(1))
+    assert b.features.shape == (6, 16, 54) and b.motion.shape == (6, 16, 132)
+    assert b.scene_points is not None and b.scene_points.shape == (6, cfg.scene.n_points, 3)
+    # Window origin: the head's first-frame horizontal position.
+    assert torch.allclose(b.joints[:, 0, 15, [0, 2]], torch.zeros(6, 2), atol=1e-5)
+    # Features hold the head/wrist positions of the target joints (layout: pos at 12:15 of 18).
+    for k, j in enumerate((15, 20, 21)):
+        assert torch.allclose(
+            b.features[..., 18 * k + 12 : 18 * k + 15], b.joints[:, :, j], atol=1e-5
+        )
+    # Motion (local 6D, joint 0 global) + root reproduce the target joints by FK.
+    local = rot6d_to_matrix(b.motion.reshape(6, 16, NUM_JOINTS, 6))
+    offsets = torch.tensor(load_body().offsets, dtype=torch.float32)
+    _, fk = forward_kinematics(local, b.root, offsets)
+    assert torch.allclose(fk, b.joints, atol=1e-4)
+
+
+def test_world_offset_moves_floor_and_body_together(cache: MotionCache) -> None:
+    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    b = ds.sample("train", 16, np.random.default_rng(2))
+    assert b.scene_points is not None
+    heights, gaps = [], []
+    for i in range(16):
+        foot = contact_height(b.joints[i].numpy())
+        floor = float(np.percentile(b.scene_points[i, :, 1].numpy(), 5))
+        heights.append(foot)
+        gaps.append(foot - floor)
+    assert np.ptp(heights) > 0.2  # the world moved vertically from window to window...
+    assert np.abs(gaps).max() < 0.02  # ...and the floor moved with the body
