@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 from model.data.readers import find_mocap_files, read_mocap
@@ -22,12 +23,16 @@ DEFAULT = [SHARED / "bandai-namco-1" / "bvh", SHARED / "bandai-namco-2" / "bvh"]
 def time_folder(folder: Path) -> dict[str, object]:
     files = find_mocap_files([folder])
     frames, failures = 0, []
+    units: Counter[str] = Counter()
     start = time.perf_counter()
     for path in files:
         try:
-            frames += read_mocap(path).num_frames
+            clip = read_mocap(path)
         except ValueError as exc:
             failures.append(str(exc))
+            continue
+        frames += clip.num_frames
+        units[clip.units_guess] += 1
     seconds = time.perf_counter() - start
     return {
         "folder": str(folder),
@@ -35,6 +40,7 @@ def time_folder(folder: Path) -> dict[str, object]:
         "frames": frames,
         "seconds": round(seconds, 2),
         "frames_per_s": round(frames / seconds) if seconds > 0 else None,
+        "units_guess": dict(units),
         "failures": failures[:5],
         "num_failures": len(failures),
     }

@@ -299,11 +299,16 @@ def skeleton_span(positions0: np.ndarray, parents: list[int]) -> float:
     """Longest path between two joints along the bones (file units), from one frame's positions.
 
     Pose-independent, unlike a bounding box: a human is ~1.5-2.5 of it in metres, ~150-250 in cm.
+    A root with a single child is a placement node (e.g. Bandai's `joint_Root` on the floor under
+    `Hips`): its link carries the world translation, not a bone, so it is left out.
     """
+    placement_root = parents.count(0) == 1
     down = np.zeros(len(parents))  # longest bone path from each joint down into its subtree
     span = 0.0
     for j in range(len(parents) - 1, 0, -1):
         p = parents[j]
+        if p == 0 and placement_root:
+            continue
         branch = down[j] + float(np.linalg.norm(positions0[j] - positions0[p]))
         span = max(span, down[p] + branch)
         down[p] = max(down[p], branch)

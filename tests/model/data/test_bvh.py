@@ -12,7 +12,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from model.data.bvh import read_bvh
+from model.data.bvh import read_bvh, skeleton_span
 
 # Root with 6 channels, a child rotating in "Xrotation Zrotation" order, a leaf with an End Site.
 CHAIN = """HIERARCHY
@@ -274,3 +274,13 @@ def test_real_bandai_clips(shared_data: Path) -> None:
         np.testing.assert_allclose(
             np.linalg.det(clip.global_rotations[::10].reshape(-1, 3, 3)), 1.0, atol=1e-9
         )
+
+
+def test_span_skips_a_placement_root() -> None:
+    # Root → hips (4 m of world translation) → two 1 m legs: the span is the legs, 2 m.
+    positions = np.array([[0, 0, 0], [4, 1, 0], [4, 0, 0], [4, 2, 0]], dtype=float)
+    assert skeleton_span(positions, [-1, 0, 1, 1]) == pytest.approx(2.0)
+    # With a second child the root is a real joint and its links count.
+    assert skeleton_span(positions, [-1, 0, 1, 0]) == pytest.approx(
+        1 + np.hypot(4, 1) + np.hypot(4, 2)
+    )
