@@ -60,10 +60,12 @@ def serial_factory(url: SourceUrl) -> TrackerSource:
     protocol = url.options.get("protocol") or (profile.protocol if profile else "cobs")
     if protocol not in PROTOCOLS:
         raise ValueError(f"{url.raw}: protocol={protocol!r}; accepted: {', '.join(PROTOCOLS)}")
-    baud = url.int_option("baud") or int((profile.config if profile else {}).get("baud", 0))
+    baud = url.int_option("baud")
+    if baud is None:
+        baud = int((profile.config if profile else {}).get("baud", DEFAULT_BAUD))
     return SerialSource(
         url.target,
-        baud=baud or DEFAULT_BAUD,
+        baud=baud,
         protocol=protocol,
         url=url.raw,
         options=source_options(url, profile),
@@ -84,7 +86,10 @@ def usb_factory(url: SourceUrl, *, usb_backend: Any = None) -> TrackerSource:
 
 
 def ingest_factory(url: SourceUrl) -> TrackerSource:
-    queue = url.int_option("queue", DEFAULT_MAX_QUEUE) or DEFAULT_MAX_QUEUE
+    queue = url.int_option("queue")
     return IngestSource(
-        url=url.raw, name=url.target, max_queue=queue, options=source_options(url, None)
+        url=url.raw,
+        name=url.target,
+        max_queue=DEFAULT_MAX_QUEUE if queue is None else queue,
+        options=source_options(url, None),
     )

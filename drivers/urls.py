@@ -50,7 +50,8 @@ def _number(url: SourceUrl, key: str, kind: type, default: Any) -> Any:
     try:
         number = kind(value)
     except ValueError:
-        raise ValueError(f"{url.raw}: option {key}={value!r} is not a {kind.__name__}") from None
+        what = "an integer" if kind is int else "a number"
+        raise ValueError(f"{url.raw}: option {key}={value!r} is not {what}") from None
     if number < 0:
         raise ValueError(f"{url.raw}: option {key} must not be negative")
     return number

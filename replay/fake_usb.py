@@ -53,6 +53,7 @@ class FakeUsbDevice:
         self.permission_denied = False  # open fails with EACCES
         self.generation = 0
         self.claimed = False
+        self.timeouts = 0  # interrupt reads that timed out with no data
         self._transfers: deque[bytes] = deque(maxlen=max_queue)
         self._cond = threading.Condition()
 
@@ -103,6 +104,7 @@ class FakeUsbDevice:
                     return data
                 left = deadline - time.monotonic()
                 if left <= 0:
+                    self.timeouts += 1
                     raise usb.core.USBTimeoutError(
                         "Operation timed out", _LIBUSB_TIMEOUT, errno.ETIMEDOUT
                     )

@@ -86,6 +86,13 @@ async def drain_until(
     raise AssertionError(f"no final sample within {limit} samples")
 
 
+async def eventually(condition: Callable[[], bool], timeout_s: float = TAKE_TIMEOUT_S) -> None:
+    """Yield to the loop (and the sources' worker threads) until `condition()` holds."""
+    async with asyncio.timeout(timeout_s):
+        while not condition():
+            await asyncio.sleep(0.001)
+
+
 class HidRig:
     name = "hid"
     faults = PAYLOAD_FAULTS
