@@ -1,0 +1,87 @@
+"""AvatarPoser-style baseline: a transformer over the sparse-signal window regressing the 22
+rotations directly (no prior, no diffusion, no scene), for comparison through the same sampler.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from model.batch import Batch
+from model.config import FEATURE_DIM, MOTION_DIM, S2FusionConfig
+from model.guidance import HEAD_POS, motion_to_joints
+from model.layers import frame_positions, masked_mean, transformer_stack
+from model.skeleton import load_body
+
+
+class Baseline(nn.Module):
+    kind = "baseline"
+    offsets: Tensor
+    feat_mean: Tensor
+    feat_std: Tensor
+
+    def __init__(self, cfg: S2FusionConfig) -> None:
+        super().__init__()
+        cfg.validate()
+        self.cfg = cfg
+        b = cfg.baseline
+        self.embed = nn.Linear(FEATURE_DIM, b.d_model)
+        self.encoder = transformer_stack(
+            b.d_model, b.n_layers, b.n_heads, b.ff_dim, b.dropout, "gelu"
+        )
+        self.out = nn.Linear(b.d_model, MOTION_DIM)
+        offsets = torch.tensor(load_body("neutral").offsets, dtype=torch.float32)
+        self.register_buffer("offsets", offsets)
+        self.register_buffer("feat_mean", torch.zeros(FEATURE_DIM))
+        self.register_buffer("feat_std", torch.ones(FEATURE_DIM))
+
+    def set_feature_stats(self, mean: Tensor, std: Tensor) -> None:
+        self.feat_mean.copy_(mean)
+        self.feat_std.copy_(std.clamp_min(1e-3))
+
+    def predict(self, features: Tensor) -> Tensor:
+        """Motion (B, N, 132) from the window's signal (B, N, 54)."""
+        x = self.embed((features - self.feat_mean) / self.feat_std)
+        x = x + frame_positions(x.shape[1], x.shape[2], x.device)
+        return self.out(self.encoder(x))
+
+    def loss(self, batch: Batch) -> tuple[Tensor, dict[str, float]]:
+        """Rotation regression + FK geometric loss (pelvis-relative joints)."""
+        pred = self.predict(batch.features)
+        rec = masked_mean((pred - batch.motion).square(), batch.mask)
+        zero = torch.zeros_like(batch.root)
+        fk_pred = motion_to_joints(pred, zero, self.offsets)[1]
+        fk_true = motion_to_joints(batch.motion, zero, self.offsets)[1]
+        fk = masked_mean((fk_pred - fk_true).square(), batch.mask)
+        total = self.cfg.train.w_rec * rec + self.cfg.train.w_fk * fk
+        return total, {"rec": float(rec.detach()), "fk": float(fk.detach())}
+
+    # The sampler interface (see model.sampler.WindowModel): no scene, known frames kept as given.
+
+    @property
+    def uses_scene(self) -> bool:
+        return False
+
+    def encode_scene(self, scene_points: Tensor | None) -> Tensor | None:
+        return None
+
+    def sample(
+        self,
+        features: Tensor,
+        scene_points: Tensor | None = None,
+        known: Tensor | None = None,
+        known_mask: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        *,
+        scene_feature: Tensor | None = None,
+        steps: int | None = None,
+        guidance: bool = True,
+    ) -> Tensor:
+        with torch.no_grad():
+            pred = self.predict(features)
+        if known is not None and known_mask is not None:
+            pred = torch.where(known_mask[..., None], known, pred)
+        return pred
+
+    def joints(self, motion: Tensor, features: Tensor) -> tuple[Tensor, Tensor]:
+        return motion_to_joints(motion, features[..., HEAD_POS], self.offsets)

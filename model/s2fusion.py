@@ -1,0 +1,207 @@
+"""The whole S²Fusion model: PAE, VAE prior, scene encoder, denoiser, diffusion and guidance.
+
+Inputs are in the window frame (`model.signals.normalize_window`). The tracker signal is
+standardised with statistics stored as buffers (set from the training data), so a checkpoint
+carries them. Training is in three parts, in this order: "pae", "prior", "denoiser"
+(`loss(part, batch)`; optimise `part_parameters(part)`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+
+from model.batch import Batch
+from model.config import FEATURE_DIM, MOTION_DIM, S2FusionConfig
+from model.denoiser import Denoiser
+from model.diffusion import Diffusion
+from model.guidance import HEAD_POS, make_guidance, motion_to_joints
+from model.layers import masked_mean
+from model.pae import PeriodicAutoencoder
+from model.prior import MotionPrior, kl_divergence
+from model.scene_encoder import SceneEncoder
+from model.skeleton import load_body
+
+Part = Literal["pae", "prior", "denoiser"]
+PARTS: tuple[Part, ...] = ("pae", "prior", "denoiser")
+
+
+def _fk_positions(motion: Tensor, offsets: Tensor) -> Tensor:
+    """Joint positions at zero head position (the geometric loss compares shapes, not placement)."""
+    zero = torch.zeros(*motion.shape[:-1], 3, dtype=motion.dtype, device=motion.device)
+    return motion_to_joints(motion, zero, offsets)[1]
+
+
+class S2Fusion(nn.Module):
+    kind = "s2fusion"
+    offsets: Tensor
+    feat_mean: Tensor
+    feat_std: Tensor
+
+    def __init__(self, cfg: S2FusionConfig) -> None:
+        super().__init__()
+        cfg.validate()
+        self.cfg = cfg
+        self.pae = PeriodicAutoencoder(cfg.pae, cfg.window, cfg.fps)
+        cond_dim = FEATURE_DIM + (cfg.pae.channels if cfg.use_pae else 0)
+        self.prior = MotionPrior(cfg.prior, cond_dim)
+        self.scene_encoder = SceneEncoder.from_config(cfg.scene) if cfg.use_scene else None
+        self.denoiser = Denoiser(
+            cfg.denoiser, cond_dim, cfg.scene.out_dim if cfg.use_scene else None
+        )
+        self.diffusion = Diffusion(cfg.diffusion)
+        offsets = torch.tensor(load_body("neutral").offsets, dtype=torch.float32)
+        self.register_buffer("offsets", offsets)
+        self.register_buffer("feat_mean", torch.zeros(FEATURE_DIM))
+        self.register_buffer("feat_std", torch.ones(FEATURE_DIM))
+
+    @property
+    def uses_scene(self) -> bool:
+        return self.scene_encoder is not None
+
+    # --- condition ---------------------------------------------------------------------------
+
+    def set_feature_stats(self, mean: Tensor, std: Tensor) -> None:
+        """Standardisation of the 54-d signal (from the training windows); std is floored."""
+        if mean.shape != (FEATURE_DIM,) or std.shape != (FEATURE_DIM,):
+            raise ValueError(f"feature stats must be ({FEATURE_DIM},) each")
+        self.feat_mean.copy_(mean)
+        self.feat_std.copy_(std.clamp_min(1e-3))
+
+    def normalize(self, features: Tensor) -> Tensor:
+        return (features - self.feat_mean) / self.feat_std
+
+    def condition(self, features: Tensor) -> tuple[Tensor, Tensor]:
+        """Per-frame condition (B, N, C) and the normalised signal (B, N, 54)."""
+        norm = self.normalize(features)
+        if not self.cfg.use_pae:
+            return norm, norm
+        with torch.no_grad():  # the PAE is pre-trained and frozen for the other parts
+            periodic = self.pae.features(norm)
+        return torch.cat([norm, periodic], dim=-1), norm
+
+    def encode_scene(self, scene_points: Tensor | None) -> Tensor | None:
+        """Scene feature (B, out_dim), or None when this model does not use the scene."""
+        if self.scene_encoder is None:
+            return None
+        if scene_points is None:
+            raise ValueError("this model uses the scene (use_scene): pass scene_points")
+        return self.scene_encoder(scene_points)
+
+    def part_parameters(self, part: Part) -> list[nn.Parameter]:
+        if part == "pae":
+            return list(self.pae.parameters())
+        if part == "prior":
+            return list(self.prior.parameters())
+        if part == "denoiser":
+            scene = [] if self.scene_encoder is None else list(self.scene_encoder.parameters())
+            return list(self.denoiser.parameters()) + scene
+        raise ValueError(f"unknown part {part!r}; expected one of {PARTS}")
+
+    # --- training ----------------------------------------------------------------------------
+
+    def loss(self, part: Part, batch: Batch) -> tuple[Tensor, dict[str, float]]:
+        if part == "pae":
+            rec = self.pae.loss(self.normalize(batch.features))
+            return rec, {"pae_rec": float(rec.detach())}
+        cond, _ = self.condition(batch.features)
+        target_fk = _fk_positions(batch.motion, self.offsets)
+        tc = self.cfg.train
+        if part == "prior":
+            rec_motion, mu, logvar = self.prior(batch.motion, cond, batch.mask)
+            kl = kl_divergence(mu, logvar)
+            rec = masked_mean((rec_motion - batch.motion).square(), batch.mask)
+            fk = masked_mean(
+                (_fk_positions(rec_motion, self.offsets) - target_fk).square(), batch.mask
+            )
+            total = tc.w_kl * kl + tc.w_rec * rec + tc.w_fk * fk
+            return total, {
+                "kl": float(kl.detach()),
+                "rec": float(rec.detach()),
+                "fk": float(fk.detach()),
+            }
+        if part == "denoiser":
+            t = self.diffusion.sample_t(batch.batch_size).to(batch.motion.device)
+            x_t = self.diffusion.q_sample(batch.motion, t, torch.randn_like(batch.motion))
+            scene = self.encode_scene(batch.scene_points)
+            x0 = self.denoiser(x_t, t, cond, scene, batch.mask)
+            simple = masked_mean((x0 - batch.motion).square(), batch.mask)
+            fk = masked_mean((_fk_positions(x0, self.offsets) - target_fk).square(), batch.mask)
+            total = tc.w_simple * simple + tc.w_fk_denoiser * fk
+            return total, {"simple": float(simple.detach()), "fk": float(fk.detach())}
+        raise ValueError(f"unknown part {part!r}; expected one of {PARTS}")
+
+    # --- inference ---------------------------------------------------------------------------
+
+    def sample(
+        self,
+        features: Tensor,
+        scene_points: Tensor | None = None,
+        known: Tensor | None = None,
+        known_mask: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        *,
+        scene_feature: Tensor | None = None,
+        steps: int | None = None,
+        guidance: bool = True,
+    ) -> Tensor:
+        """Motion (B, N, 132) for a window's signal (B, N, 54), by Algorithm 1.
+
+        scene_points (B, P, 3) in the window frame; scene_feature: a cached encoder output to
+        skip re-encoding; known/known_mask: frames to keep (inpainting); guidance=False turns
+        both guidance losses off whatever the config says.
+        """
+        cfg = self.cfg
+        if features.dim() != 3 or features.shape[-1] != FEATURE_DIM:
+            raise ValueError(f"features must be (B, N, {FEATURE_DIM}), got {tuple(features.shape)}")
+        cond, norm = self.condition(features)
+        with torch.no_grad():
+            if scene_feature is None:
+                scene_feature = self.encode_scene(scene_points)
+            if cfg.use_prior:
+                x_init = self.prior.sample(cond, generator)
+                t_start = cfg.diffusion.t_start
+            else:  # ablation: plain diffusion from Gaussian noise at the last step
+                x_init = features.new_zeros(*features.shape[:2], MOTION_DIM)
+                t_start = cfg.diffusion.timesteps - 1
+        loss_fn = self._guidance(features, norm, scene_points) if guidance else None
+
+        def predict(x_t: Tensor, t: Tensor) -> Tensor:
+            return self.denoiser(x_t, t, cond, scene_feature)
+
+        return self.diffusion.sample(
+            predict,
+            x_init,
+            steps=steps,
+            t_start=t_start,
+            guidance=loss_fn,
+            eta=cfg.guidance.eta,
+            known=known,
+            known_mask=known_mask,
+            generator=generator,
+        )
+
+    def _guidance(
+        self, features: Tensor, norm: Tensor, scene_points: Tensor | None
+    ) -> Callable[[Tensor], Tensor] | None:
+        g = self.cfg.guidance
+        phase = None
+        if g.phase and self.cfg.use_pae:
+            with torch.no_grad():
+                upper = self.pae.phase_features(norm)
+            phase = (g.beta, upper, lambda sig: self.pae.phase_features(self.normalize(sig)))
+        return make_guidance(
+            head_pos=features[..., HEAD_POS],
+            offsets=self.offsets,
+            scene_points=scene_points,
+            penetration=(g.alpha, g.k, g.radius) if g.penetration else None,
+            phase=phase,
+            fps=self.cfg.fps,
+        )
+
+    def joints(self, motion: Tensor, features: Tensor) -> tuple[Tensor, Tensor]:
+        """Global rotations and joint positions (window frame) of motion, placed by the head."""
+        return motion_to_joints(motion, features[..., HEAD_POS], self.offsets)

@@ -1,0 +1,47 @@
+"""The whole model: each part's loss, its parameters, sampling under every ablation switch."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import pytest
+import torch
+
+from model.s2fusion import PARTS, S2Fusion
+from tests.model.model_helpers import one_thread, random_batch, tiny_config  # noqa: F401
+
+
+def test_each_part_trains_only_its_own_weights() -> None:
+    torch.manual_seed(0)
+    model = S2Fusion(tiny_config())
+    batch = random_batch(model.cfg)
+    owned = [set(map(id, model.part_parameters(p))) for p in PARTS]
+    assert all(not (a & b) for a, b in itertools.combinations(owned, 2))
+    for part, params in zip(PARTS, owned, strict=True):
+        model.zero_grad()
+        loss, logs = model.loss(part, batch)
+        assert torch.isfinite(loss) and logs
+        loss.backward()
+        touched = {id(p) for p in model.parameters() if p.grad is not None}
+        assert touched and touched <= params, part
+    with pytest.raises(ValueError, match="unknown part"):
+        model.loss("scene", batch)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "use_prior,use_scene,use_pae", list(itertools.product([True, False], repeat=3))
+)
+def test_sample_under_every_ablation(use_prior: bool, use_scene: bool, use_pae: bool) -> None:
+    torch.manual_seed(0)
+    cfg = tiny_config(use_prior=use_prior, use_scene=use_scene, use_pae=use_pae)
+    cfg = dataclasses.replace(
+        cfg, guidance=dataclasses.replace(cfg.guidance, penetration=True, phase=True)
+    )
+    model = S2Fusion(cfg).eval()
+    batch = random_batch(cfg, b=2)
+    out = model.sample(batch.features, batch.scene_points, generator=torch.Generator())
+    assert out.shape == (2, cfg.window, 132) and torch.isfinite(out).all()
+    if use_scene:
+        with pytest.raises(ValueError, match="scene_points"):
+            model.sample(batch.features, None)
