@@ -340,8 +340,12 @@ def read_bvh(path: str | Path, *, units: str | None = None) -> MocapClip:
     path = Path(path)
     if units is not None and units not in LENGTH_UNITS:
         raise ValueError(f"unknown units {units!r}; expected one of {sorted(LENGTH_UNITS)}")
-    source = str(path)
-    lines = read_text(path).splitlines()
+    return bvh_from_text(read_text(path), str(path), units=units, name=clip_name(path))
+
+
+def bvh_from_text(text: str, source: str, *, units: str | None = None, name: str = "") -> MocapClip:
+    """Parse BVH text; `source` names it in error messages and meta["file"]."""
+    lines = text.splitlines()
     hierarchy = parse_hierarchy(lines, source)
     data, frame_time = parse_motion(lines, hierarchy, source)
     joints = hierarchy.joints
@@ -354,7 +358,7 @@ def read_bvh(path: str | Path, *, units: str | None = None) -> MocapClip:
         reason = f"given: {units} (skeleton span {span:.3g} units)"
     scale = LENGTH_UNITS[units]
     return MocapClip(
-        name=clip_name(path),
+        name=name,
         joint_names=[j.name for j in joints],
         parents=parents,
         offsets=np.stack([j.offset for j in joints]) * scale,

@@ -7,8 +7,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
-from model.data.asf_amc import fixed_axes_euler, read_amc
+from model.data.asf_amc import (
+    amc_forward_kinematics,
+    fixed_axes_euler,
+    parse_amc,
+    parse_asf,
+    read_amc,
+)
 
 # `length 0.0254`: one unit is 1/0.0254 inch = 1 m, so the expected values below are in metres.
 ASF = """# hand-made test skeleton
@@ -262,3 +270,31 @@ def test_real_cmu_02_01_walk(shared_data: Path) -> None:
     femur = np.linalg.norm(pos[:, clip.index("ltibia")] - pos[:, clip.index("lfemur")], axis=-1)
     np.testing.assert_allclose(femur, femur[0], atol=1e-9)
     np.testing.assert_allclose(np.linalg.det(clip.global_rotations), 1.0, atol=1e-9)
+
+
+VOCAB = ["begin", "end", "nan", "1e400", "-", "x", "\n", ":hierarchy", "root", "a", "dof rx", "("]
+
+
+@given(
+    target=st.sampled_from(["asf", "amc"]),
+    edits=st.lists(
+        st.tuples(st.integers(0, len(ASF)), st.integers(0, 12), st.sampled_from(VOCAB)),
+        min_size=1,
+        max_size=4,
+    ),
+)
+def test_corrupted_text_gives_a_result_or_a_value_error(
+    target: str, edits: list[tuple[int, int, str]]
+) -> None:
+    text = ASF if target == "asf" else AMC
+    for pos, cut, insert in edits:  # delete `cut` characters at pos, then insert a token
+        pos = pos % (len(text) + 1)
+        text = text[:pos] + insert + text[pos + cut :]
+    asf, amc = (text, AMC) if target == "asf" else (ASF, text)
+    try:
+        skel = parse_asf(asf, "fuzz.asf")
+        pos_out, rot_out, _ = amc_forward_kinematics(skel, parse_amc(amc, "fuzz.amc", skel))
+    except ValueError as exc:
+        assert str(exc).startswith(("fuzz.asf:", "fuzz.amc:")), str(exc)
+    else:
+        assert np.isfinite(pos_out).all() and np.isfinite(rot_out).all()

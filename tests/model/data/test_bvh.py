@@ -12,7 +12,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from model.data.bvh import read_bvh, skeleton_span
+from model.data.bvh import bvh_from_text, read_bvh, skeleton_span
 
 # Root with 6 channels, a child rotating in "Xrotation Zrotation" order, a leaf with an End Site.
 CHAIN = """HIERARCHY
@@ -284,3 +284,26 @@ def test_span_skips_a_placement_root() -> None:
     assert skeleton_span(positions, [-1, 0, 1, 0]) == pytest.approx(
         1 + np.hypot(4, 1) + np.hypot(4, 2)
     )
+
+
+VOCAB = ["{", "}", "nan", "1e400", "-", "x", "\n", "JOINT j", "End Site", "CHANNELS 3", "ROOT", "0"]
+
+
+@given(
+    edits=st.lists(
+        st.tuples(st.integers(0, len(GOOD)), st.integers(0, 12), st.sampled_from(VOCAB)),
+        min_size=1,
+        max_size=4,
+    )
+)
+def test_corrupted_text_gives_a_clip_or_a_value_error(edits: list[tuple[int, int, str]]) -> None:
+    text = GOOD
+    for pos, cut, insert in edits:  # delete `cut` characters at pos, then insert a token
+        text = text[:pos] + insert + text[pos + cut :]
+    try:
+        clip = bvh_from_text(text, "fuzz.bvh", units="m")
+    except ValueError as exc:
+        assert str(exc).startswith("fuzz.bvh:"), str(exc)
+    else:
+        assert np.isfinite(clip.global_positions).all()
+        assert all(p < i for i, p in enumerate(clip.parents))
