@@ -293,40 +293,50 @@ def _to_float32(v: float) -> float:
 
 
 class LineDeframer:
-    """Streaming splitter for ``$POSE`` lines; bytes before the last '$' of a line are garbage."""
+    """Streaming splitter for ``$POSE`` lines.
+
+    Bytes before the last '$' of a line are garbage (one FRAMING fault per garbage run); an
+    over-long line is cut back to its last '$', so a valid line right after a long run of garbage
+    without a newline is still found.
+    """
 
     def __init__(self, max_line: int = MAX_TEXT_LINE) -> None:
         self._buf = bytearray()
         self._max = max_line
-        self._overflowed = False
+        self._dirty = False  # this line's garbage was already counted
 
     def feed(self, data: bytes | bytearray) -> list[PosePayload | ProtocolError]:
         out: list[PosePayload | ProtocolError] = []
         parts = bytes(data).split(b"\n")
         for i, part in enumerate(parts):
-            last = i == len(parts) - 1
-            if not self._overflowed:
-                self._buf += part
-                if len(self._buf) > self._max:
-                    self._buf.clear()
-                    self._overflowed = True
-                    out.append(ProtocolError(ErrorKind.FRAMING, "text line too long"))
-            if last:
-                break
-            if not self._overflowed:
-                self._emit(bytes(self._buf), out)
-            self._overflowed = False
+            self._buf += part
+            if len(self._buf) > self._max:
+                self._trim(out)
+            if i == len(parts) - 1:
+                break  # no newline yet: keep the partial line
+            self._emit(bytes(self._buf), out)
             self._buf.clear()
+            self._dirty = False
         return out
 
-    @staticmethod
-    def _emit(line: bytes, out: list[PosePayload | ProtocolError]) -> None:
+    def _trim(self, out: list[PosePayload | ProtocolError]) -> None:
+        start = self._buf.rfind(b"$")
+        keep = start >= 0 and len(self._buf) - start <= self._max
+        self._buf = self._buf[start:] if keep else bytearray()
+        self._garbage(out, "text line too long")
+
+    def _garbage(self, out: list[PosePayload | ProtocolError], message: str) -> None:
+        if not self._dirty:
+            out.append(ProtocolError(ErrorKind.FRAMING, message))
+            self._dirty = True
+
+    def _emit(self, line: bytes, out: list[PosePayload | ProtocolError]) -> None:
         line = line.rstrip(b"\r")
         if not line.strip():
             return
         start = line.rfind(b"$")
         if start != 0:
-            out.append(ProtocolError(ErrorKind.FRAMING, "garbage before '$' in text line"))
+            self._garbage(out, "garbage before '$' in text line")
             if start < 0:
                 return
         try:
