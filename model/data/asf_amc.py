@@ -242,72 +242,83 @@ class AmcMotion:
     bones: dict[str, np.ndarray]  # name → (T, len(dof)), degrees
 
 
-def parse_amc(text: str, source: str, skel: AsfSkeleton) -> AmcMotion:
-    """Frames of `bone v1 v2 ...` lines; every bone with dofs must appear once per frame."""
-    widths = {"root": len(skel.root_order)} | {
-        b.name: len(b.dof) for b in skel.bones.values() if b.dof
-    }
-    slots, start = {}, 0
-    for name, width in widths.items():
-        slots[name] = (start, width)
-        start += width
-    rows: list[list[str]] = []
-    row_lines: list[list[int]] = []  # line number of each value, for error messages
-    seen: set[str] = set()
-    angle_deg = skel.angle_deg
-    frame_no, frame_line, last_line = 0, 0, 0
+class _FrameTable:
+    """AMC values as text, one row per frame and a fixed column slot per bone with dofs."""
 
-    def close_frame() -> None:
-        if rows and len(seen) != len(widths):
-            missing = sorted(set(widths) - seen)
+    def __init__(self, skel: AsfSkeleton, source: str) -> None:
+        self.source = source
+        widths = {"root": len(skel.root_order)} | {
+            b.name: len(b.dof) for b in skel.bones.values() if b.dof
+        }
+        self.slots: dict[str, tuple[int, int]] = {}
+        self.width = 0
+        for name, width in widths.items():
+            self.slots[name] = (self.width, width)
+            self.width += width
+        self.rows: list[list[str]] = []
+        self.row_lines: list[list[int]] = []  # line number of each value, for error messages
+        self.seen: set[str] = set()
+        self.frame_no = self.frame_line = 0
+
+    def start_frame(self, number: int, line: int) -> None:
+        self.finish_frame()
+        if self.rows and number != self.frame_no + 1:
+            raise _fail(self.source, line, f"frame number {number} after {self.frame_no}")
+        self.frame_no, self.frame_line, self.seen = number, line, set()
+        self.rows.append([""] * self.width)
+        self.row_lines.append([line] * self.width)
+
+    def add(self, name: str, values: list[str], line: int) -> None:
+        if not self.rows:
+            raise _fail(self.source, line, f"{name!r} before the first frame number")
+        if name not in self.slots:
+            raise _fail(self.source, line, f"unknown bone {name!r} (no bone with dofs in the ASF)")
+        if name in self.seen:
+            raise _fail(self.source, line, f"bone {name!r} twice in frame {self.frame_no}")
+        start, width = self.slots[name]
+        if len(values) != width:
+            raise _fail(self.source, line, f"{name!r} has {len(values)} values, expected {width}")
+        self.rows[-1][start : start + width] = values
+        self.row_lines[-1][start : start + width] = [line] * width
+        self.seen.add(name)
+
+    def finish_frame(self) -> None:
+        if self.rows and len(self.seen) != len(self.slots):
+            missing = sorted(set(self.slots) - self.seen)
             raise _fail(
-                source,
-                frame_line,
-                f"frame {frame_no} has no line for bones {missing} (truncated file?)",
+                self.source,
+                self.frame_line,
+                f"frame {self.frame_no} has no line for bones {missing} (truncated file?)",
             )
 
+
+def parse_amc(text: str, source: str, skel: AsfSkeleton) -> AmcMotion:
+    """Frames of `bone v1 v2 ...` lines; every bone with dofs must appear once per frame."""
+    table = _FrameTable(skel, source)
+    angle_deg = skel.angle_deg
+    last_line = 1
     for n, raw in enumerate(text.splitlines(), start=1):
         tokens = raw.split()
         if not tokens or tokens[0].startswith("#"):
             continue
         last_line = n
         if tokens[0].startswith(":"):
-            word = tokens[0].upper()
-            angle_deg = {":DEGREES": True, ":RADIANS": False}.get(word, angle_deg)
-            continue
-        if len(tokens) == 1 and tokens[0].isdigit():
-            close_frame()
-            number = int(tokens[0])
-            if rows and number != frame_no + 1:
-                raise _fail(source, n, f"frame number {number} after {frame_no}; expected +1")
-            frame_no, frame_line, seen = number, n, set()
-            rows.append([""] * start)
-            row_lines.append([n] * start)
-            continue
-        name, values = tokens[0], tokens[1:]
-        if not rows:
-            raise _fail(source, n, f"{name!r} before the first frame number")
-        if name not in slots:
-            raise _fail(source, n, f"unknown bone {name!r} (not a bone with dofs in the ASF)")
-        if name in seen:
-            raise _fail(source, n, f"bone {name!r} twice in frame {frame_no}")
-        s, width = slots[name]
-        if len(values) != width:
-            raise _fail(source, n, f"{name!r} has {len(values)} values, expected {width}")
-        rows[-1][s : s + width] = values
-        row_lines[-1][s : s + width] = [n] * width
-        seen.add(name)
-    if not rows:
-        raise ValueError(f"{source}:{max(last_line, 1)}: no frames in the AMC file")
-    close_frame()
-    data = _to_floats(rows, row_lines, source)
+            angle_deg = {":DEGREES": True, ":RADIANS": False}.get(tokens[0].upper(), angle_deg)
+        elif len(tokens) == 1 and tokens[0].isascii() and tokens[0].isdigit():
+            table.start_frame(int(tokens[0]), n)
+        else:
+            table.add(tokens[0], tokens[1:], n)
+    if not table.rows:
+        raise _fail(source, last_line, "no frames in the AMC file")
+    table.finish_frame()
+    data = _to_floats(table.rows, table.row_lines, source)
     if not angle_deg:
-        data = data.copy()
-        for name, (s, width) in slots.items():
-            cols = [s + k for k in range(width) if _is_angle(skel, name, k)]
+        for name, (start, width) in table.slots.items():
+            cols = [start + k for k in range(width) if _is_angle(skel, name, k)]
             data[:, cols] = np.rad2deg(data[:, cols])
+    slots = table.slots
     return AmcMotion(
-        root=data[:, : widths["root"]],
+        root=data[:, : slots["root"][1]],
         bones={name: data[:, s : s + w] for name, (s, w) in slots.items() if name != "root"},
     )
 

@@ -125,6 +125,19 @@ def test_hand_computed_motion(tmp_path: Path, newline: str) -> None:
     np.testing.assert_allclose(rot[2, 1], RY @ RX, atol=1e-12)
 
 
+def test_radians_in_asf_and_amc(tmp_path: Path) -> None:
+    degrees = read_amc(write_pair(tmp_path))
+    half_pi = repr(np.pi / 2)
+    asf = ASF.replace("angle deg", "angle rad").replace(
+        "axis 0 0 90 XYZ", f"axis 0 0 {half_pi} XYZ"
+    )
+    amc = AMC.replace(":DEGREES", ":RADIANS").replace(" 90", f" {half_pi}")
+    (tmp_path / "rad").mkdir()
+    radians = read_amc(write_pair(tmp_path / "rad", asf=asf, amc=amc))
+    np.testing.assert_allclose(radians.global_positions, degrees.global_positions, atol=1e-12)
+    np.testing.assert_allclose(radians.global_rotations, degrees.global_rotations, atol=1e-12)
+
+
 def test_fixed_axes_euler_order() -> None:
     np.testing.assert_allclose(
         fixed_axes_euler(np.array([90.0, 90, 0]), "XYZ"), RY @ RX, atol=1e-12
