@@ -4,7 +4,9 @@ Conventions handled here:
 - Any channel order per joint. Rotation channels are intrinsic in the listed order:
   R = R_first @ R_second @ R_third (degrees).
 - Position channels may appear on any joint; each one replaces that component of the joint's OFFSET
-  for the frame (a joint with only `Yposition` keeps its X and Z offsets).
+  for the frame (a joint with only `Yposition` keeps its X and Z offsets). `MocapClip.offsets` are
+  the OFFSETs as written, so for such joints they may not be the real link (Bandai's `Hips` OFFSET
+  is a placement); the global positions always use the channel values.
 - End Sites are parsed and counted but are not joints.
 - BVH is Y-up right-handed, so only the length unit is converted. The unit is `units=` when given,
   otherwise guessed from the skeleton's span (see `guess_units`).
