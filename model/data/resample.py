@@ -14,6 +14,7 @@ import numpy as np
 
 from model import rotations_np as rot
 from model.data.clip import SmplClip
+from model.data.mocap import MocapClip
 
 _SNAP = 1e-9  # fractional positions closer than this to a source frame snap onto it
 
@@ -63,6 +64,24 @@ def resample_clip(clip: SmplClip, target_fps: float) -> SmplClip:
         clip,
         local_quat=resample_quat(clip.local_quat, clip.fps, target_fps),
         root_translation=resample_linear(clip.root_translation, clip.fps, target_fps),
+        fps=float(target_fps),
+        meta={**clip.meta, "source_fps": f"{clip.fps:g}"},
+    )
+
+
+def resample_mocap(clip: MocapClip, target_fps: float) -> MocapClip:
+    """A source clip at `target_fps`: world positions lerped, world rotations slerped per joint.
+
+    Retargeting runs after this, so every output frame's bones match the (interpolated) source's
+    exactly, and a 120 Hz file costs a quarter of the work.
+    """
+    if abs(clip.fps - target_fps) < 1e-9:
+        return clip
+    quat = rot.matrix_to_quat(clip.global_rotations)
+    return replace(
+        clip,
+        global_positions=resample_linear(clip.global_positions, clip.fps, target_fps),
+        global_rotations=rot.quat_to_matrix(resample_quat(quat, clip.fps, target_fps)),
         fps=float(target_fps),
         meta={**clip.meta, "source_fps": f"{clip.fps:g}"},
     )

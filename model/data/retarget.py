@@ -16,7 +16,9 @@
    feet) take R_src·C_j: tracker orientations equal the source's head/hand orientations up to one
    constant per clip.
 4. Root translation = source pelvis position (optionally scaled to the SMPL body's height); local
-   rotations from `global_to_local`; resampled to `target_fps`.
+   rotations from `global_to_local`.
+The source is first resampled to `target_fps` (world positions lerped, rotations slerped), so the
+bones match the source exactly at every output frame.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from model import rotations_np as rot
 from model.data.clip import SmplClip
 from model.data.mocap import MocapClip
 from model.data.naming import JointMap, map_joints
-from model.data.resample import resample_clip
+from model.data.resample import resample_mocap
 from model.skeleton import NUM_JOINTS, PARENTS, Body, BodyName, global_to_local, load_body
 
 Positions = np.ndarray  # (..., 22, 3)
@@ -105,6 +107,8 @@ def retarget(
     """`clip` on the SMPL-22 body; see the module docstring for the method."""
     smpl = load_body(body) if isinstance(body, str) else body
     _check(clip)
+    source_fps = clip.fps
+    clip = resample_mocap(clip, target_fps)
     jmap = map_joints(clip.joint_names, clip.parents, clip.offsets, extra_synonyms)
     pos, frames = proxy(clip, jmap, smpl)
     rest = smpl.rest_joints
@@ -125,13 +129,14 @@ def retarget(
         name=clip.name,
         meta={
             "source_format": clip.source_format,
+            "source_fps": f"{source_fps:g}",
             "body": smpl.name,
             "source_height_m": f"{src_height:.4f}",
             "root_scale": f"{scale:.6f}",
             **{f"map.{k}": v for k, v in jmap.describe().items()},
         },
     )
-    return resample_clip(out, target_fps)
+    return out
 
 
 def proxy(clip: MocapClip, jmap: JointMap, smpl: Body) -> tuple[np.ndarray, np.ndarray]:

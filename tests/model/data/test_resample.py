@@ -9,9 +9,11 @@ from hypothesis import strategies as st
 
 from model import rotations_np as rot
 from model.data.clip import SmplClip
+from model.data.mocap import MocapClip
 from model.data.resample import (
     resample_clip,
     resample_linear,
+    resample_mocap,
     resample_quat,
     sample_positions,
 )
@@ -83,3 +85,23 @@ def test_sample_positions_rejects_bad_rates() -> None:
         sample_positions(10, 0.0, 30.0)
     with pytest.raises(ValueError, match="empty"):
         sample_positions(0, 120.0, 30.0)
+
+
+def test_mocap_source_resampled_in_world_space() -> None:
+    rng = np.random.default_rng(3)
+    t, j = 9, 4
+    rotations = rot.quat_to_matrix(rot.quat_normalize(rng.normal(size=(t, j, 4))))
+    clip = MocapClip(
+        "m", [f"j{i}" for i in range(j)], [-1, 0, 1, 2], np.zeros((j, 3)),
+        rng.normal(size=(t, j, 3)), rotations, 120.0, "bvh", "m",
+    )  # fmt: skip
+    out = resample_mocap(clip, 30.0)
+    assert (out.num_frames, out.fps, out.meta["source_fps"]) == (3, 30.0, "120")
+    np.testing.assert_array_equal(out.global_positions, clip.global_positions[::4])
+    np.testing.assert_allclose(out.global_rotations, rotations[::4], atol=1e-12)
+    half = resample_mocap(clip, 240.0)  # midpoints between source frames
+    np.testing.assert_allclose(
+        half.global_positions[1], clip.global_positions[:2].mean(0), atol=1e-12
+    )
+    gap = rot.geodesic_angle(rotations[0], rotations[1])
+    np.testing.assert_allclose(rot.geodesic_angle(rotations[0], half.global_rotations[1]), gap / 2)
