@@ -311,3 +311,17 @@ def test_corrupted_text_gives_a_result_or_a_value_error(
         assert str(exc).startswith(("fuzz.asf:", "fuzz.amc:")), str(exc)
     else:
         assert np.isfinite(pos_out).all() and np.isfinite(rot_out).all()
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+def test_every_real_cmu_02_clip_reads(shared_data: Path) -> None:
+    files = sorted((shared_data / "mocap" / "cmu-02").glob("02_*.amc.gz"))
+    assert len(files) == 10
+    for path in files:
+        clip = read_amc(path)
+        assert clip.fps == 120.0 and clip.num_frames > 100, path
+        y = clip.global_positions[..., 1]
+        neck_top = y[:, clip.index("head")] - y.min(axis=1)
+        assert 1.0 < np.median(neck_top) < 1.9, path  # jumps and crouches lower it briefly
+        assert np.isfinite(clip.global_rotations).all()
