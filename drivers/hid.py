@@ -12,6 +12,7 @@ import importlib
 import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 from drivers.base import ErrorKind, Role, SourceInfo, TrackerSample
@@ -24,6 +25,12 @@ REPORT_HAPTIC = 3
 CONFIG_STRUCT = struct.Struct("<BHBB")  # id 2 | u16 rate_hz | u8 sensor mask | u8 reserved
 HAPTIC_STRUCT = struct.Struct("<BBBH3B")  # id 3 | sensor | strength | u16 duration_ms | r g b
 MAX_REPORT = 64
+# The reference tracker's report descriptor (explained byte by byte in docs/protocol-trackers.md).
+DESCRIPTOR_PATH = Path(__file__).resolve().parent / "descriptors" / "tracker_hid.bin"
+
+
+def report_descriptor() -> bytes:
+    return DESCRIPTOR_PATH.read_bytes()
 
 
 class HidHandle(Protocol):

@@ -8,8 +8,15 @@ import pytest
 
 from drivers.base import ErrorKind, Role
 from drivers.device import Backoff, SourceOptions
-from drivers.hid import HAPTIC_STRUCT, HidConfig, HidSource, enumerate_hid
-from drivers.protocol import pack_pose
+from drivers.hid import (
+    CONFIG_STRUCT,
+    HAPTIC_STRUCT,
+    HidConfig,
+    HidSource,
+    enumerate_hid,
+    report_descriptor,
+)
+from drivers.protocol import POSE_PAYLOAD_SIZE, pack_pose
 from drivers.registry import open_source
 from replay.fake_hid import FakeHidApi, FakeHidDevice
 from tests.drivers.harness import eventually, pose, take
@@ -155,3 +162,35 @@ def test_enumerate_lists_plugged_devices() -> None:
     assert infos[0].serial == "S" and infos[0].usage_page == 0xFF00
     dev.unplug()
     assert len(enumerate_hid(api)) == 1
+
+
+def _report_sizes(desc: bytes) -> tuple[int, dict[tuple[str, int], int]]:
+    """Usage page and bytes per (main item, report id) of a HID report descriptor."""
+    mains = {0x8: "input", 0x9: "output", 0xB: "feature"}
+    page, size, count, report_id, i = 0, 0, 0, 0, 0
+    sizes: dict[tuple[str, int], int] = {}
+    while i < len(desc):
+        prefix = desc[i]
+        n = (0, 1, 2, 4)[prefix & 3]
+        value = int.from_bytes(desc[i + 1 : i + 1 + n], "little")
+        kind, tag = (prefix >> 2) & 3, prefix >> 4
+        if kind == 1:  # global items
+            page = value if tag == 0 else page
+            size = value if tag == 7 else size
+            report_id = value if tag == 8 else report_id
+            count = value if tag == 9 else count
+        elif kind == 0 and tag in mains:
+            key = (mains[tag], report_id)
+            sizes[key] = sizes.get(key, 0) + size * count // 8
+        i += 1 + n
+    return page, sizes
+
+
+def test_shipped_descriptor_matches_the_protocol() -> None:
+    page, sizes = _report_sizes(report_descriptor())
+    assert page == 0xFF00
+    assert sizes == {
+        ("input", 1): POSE_PAYLOAD_SIZE,
+        ("feature", 2): CONFIG_STRUCT.size - 1,
+        ("output", 3): HAPTIC_STRUCT.size - 1,
+    }
