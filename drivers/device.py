@@ -73,7 +73,6 @@ class DeviceSource(TrackerSource):
         self._backoff = options.backoff
         self._io_lock = threading.Lock()
         self._closed = True
-        self._ever_connected = False
 
     @property
     def validator(self) -> SampleValidator:
@@ -100,7 +99,6 @@ class DeviceSource(TrackerSource):
         await asyncio.to_thread(self._locked_connect)
         self._closed = False
         self._status.connected = True
-        self._ever_connected = True
 
     async def _close(self) -> None:
         self._closed = True
@@ -114,7 +112,7 @@ class DeviceSource(TrackerSource):
             try:
                 chunk = await asyncio.to_thread(self._timed_read)
             except OSError as exc:
-                self._lost(exc)
+                await self._lost(exc)
                 continue
             if chunk is None:
                 continue
@@ -141,12 +139,12 @@ class DeviceSource(TrackerSource):
             except OSError as exc:  # closing a vanished device may fail; it is gone either way
                 log.debug("%s: error while closing: %s", self.info.url, exc)
 
-    def _lost(self, exc: OSError) -> None:
+    async def _lost(self, exc: OSError) -> None:
         if self._closed:
             return
         self._status.connected = False
         self._validator.fault(ErrorKind.DISCONNECT, f"device lost: {exc}")
-        self._locked_disconnect()
+        await asyncio.to_thread(self._locked_disconnect)
 
     async def _reconnect(self) -> None:
         attempt = 0
