@@ -32,7 +32,15 @@ from model.data.clip import SmplClip
 from model.data.mocap import MocapClip
 from model.data.naming import JointMap, map_joints
 from model.data.resample import resample_mocap
-from model.skeleton import NUM_JOINTS, PARENTS, Body, BodyName, global_to_local, load_body
+from model.skeleton import (
+    JOINT_NAMES,
+    NUM_JOINTS,
+    PARENTS,
+    Body,
+    BodyName,
+    global_to_local,
+    load_body,
+)
 
 Positions = np.ndarray  # (..., 22, 3)
 Direction = Callable[[Positions], np.ndarray]  # (..., 22, 3) -> (..., 3)
@@ -112,12 +120,16 @@ def retarget(
     jmap = map_joints(clip.joint_names, clip.parents, clip.offsets, extra_synonyms)
     pos, frames = proxy(clip, jmap, smpl)
     rest = smpl.rest_joints
+    # An SMPL-22 source (AMASS) already has SMPL joint frames: its offsets are the identity, and
+    # estimating them from the clip would only add twist noise to ground-truth rotations.
+    smpl_frames = list(clip.joint_names) == list(JOINT_NAMES)
     g = np.empty_like(frames)
     for j in range(NUM_JOINTS):
         if j in MULTI_CHILD:
             g[:, j] = _wahba_children(j, pos, rest)
         else:
-            g[:, j] = _from_source_frame(j, pos, frames[:, j], rest)
+            c = np.eye(3) if smpl_frames else _offset_rotation(j, pos, frames[:, j], rest)
+            g[:, j] = _from_source_frame(j, pos, frames[:, j] @ c, rest)
     src_height = smpl.height * _chain_length(pos) / _chain_length(rest[None])
     scale = _height_scale(normalize_height, smpl, src_height)
     local = rot.matrix_to_quat(global_to_local(g))
@@ -170,8 +182,9 @@ def _rest_fraction(rest: np.ndarray, a: int, j: int, d: int) -> float:
     return length(a, j) / max(length(a, d), _EPS)
 
 
-def _from_source_frame(j: int, pos: np.ndarray, frame: np.ndarray, rest: np.ndarray) -> np.ndarray:
-    """Global rotation of a one-child joint or a leaf: R_src·C_j (+ swing onto the source bone)."""
+def _offset_rotation(j: int, pos: np.ndarray, frame: np.ndarray, rest: np.ndarray) -> np.ndarray:
+    """C_j: the constant that best maps joint j's SMPL rest directions onto the same directions
+    seen in the source joint's frame, over the whole clip (weighted Kabsch; bone weighted 10)."""
     primary, seconds = SPECS[j]
     rest_dirs = [primary(rest)] + [r if r is not None else d(rest) for d, r, _ in seconds]
     src_dirs = [primary(pos)] + [d(pos) for d, _, _ in seconds]
@@ -180,12 +193,17 @@ def _from_source_frame(j: int, pos: np.ndarray, frame: np.ndarray, rest: np.ndar
     for a, s, w in zip(rest_dirs, src_dirs, weights, strict=True):
         local = np.einsum("tji,tj->ti", frame, s)  # source direction in the joint's frame
         b += w * np.einsum("ti,j->ij", local, _unit(a))
-    c = _kabsch(b)
-    g = frame @ c
+    return _kabsch(b)
+
+
+def _from_source_frame(j: int, pos: np.ndarray, g: np.ndarray, rest: np.ndarray) -> np.ndarray:
+    """Global rotation of a one-child joint or a leaf from g = R_src·C_j: leaves keep it, others
+    get the smallest per-frame swing that lays their bone exactly on the source bone."""
     if j in LEAVES:
         return g
-    bone = src_dirs[0]
-    pred = np.einsum("tij,j->ti", g, _unit(rest_dirs[0]))
+    primary, _ = SPECS[j]
+    bone = primary(pos)
+    pred = np.einsum("tij,j->ti", g, primary(rest))
     ok = np.linalg.norm(bone, axis=-1) > _EPS
     swing = np.broadcast_to(np.eye(3), g.shape).copy()
     if ok.any():

@@ -11,6 +11,7 @@ from model import rotations_np as rot
 from model.data.asf_amc import read_amc
 from model.data.bvh import read_bvh
 from model.data.mocap import MocapClip
+from model.data.readers import read_mocap
 from model.data.retarget import retarget
 from model.skeleton import JOINT_NAMES, PARENTS, forward_kinematics_np, load_body
 
@@ -43,9 +44,8 @@ def test_rotated_smpl_source_bones_and_positions_match() -> None:
     world = rot.axis_angle_to_matrix(np.array([0.4, 2.0, -0.3]))
     g, p = world @ g, np.einsum("ij,tkj->tki", world, p)
     frames = g @ rot.axis_angle_to_matrix(rng.normal(size=(22, 3)))
-    clip = MocapClip(
-        "smpl", list(JOINT_NAMES), list(PARENTS), BODY.offsets, p, frames, 30.0, "t", "m"
-    )
+    names = [f"rig:{n}" for n in JOINT_NAMES]  # not plain SMPL names: frames are not SMPL's
+    clip = MocapClip("smpl", names, list(PARENTS), BODY.offsets, p, frames, 30.0, "t", "m")
     out = retarget(clip)
     g_out, p_out = out.fk()
     parents = list(PARENTS[1:])
@@ -199,3 +199,22 @@ def test_bad_clips_are_refused() -> None:
     clip.global_positions[2, 3, 1] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
         retarget(clip)
+
+
+def test_amass_npz_round_trip_keeps_rotations(tmp_path: Path) -> None:
+    """An SMPL-22 source on the same body passes through: positions and local rotations kept."""
+    rng = np.random.default_rng(7)
+    frames = 13
+    poses = np.zeros((frames, 156))
+    poses[:, :66] = rng.normal(size=(frames, 66)) * 0.4
+    path = tmp_path / "seq.npz"
+    np.savez(path, poses=poses, trans=rng.normal(size=(frames, 3)), betas=np.zeros(16),
+             gender="male", mocap_framerate=60.0)  # fmt: skip
+    clip = read_mocap(path)
+    out = retarget(clip, body="male")
+    assert out.num_frames == 7  # 60 -> 30 Hz: every other frame
+    _, p_out = out.fk()
+    assert np.abs(p_out - clip.global_positions[::2]).max() < 1e-5
+    local = rot.axis_angle_to_matrix(poses[::2, :66].reshape(-1, 22, 3))
+    angle = rot.geodesic_angle(out.local_matrix[:, 1:], local[:, 1:])  # joint 0: Z-up -> Y-up
+    assert np.degrees(angle).max() < 1e-4
