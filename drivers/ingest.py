@@ -68,9 +68,11 @@ class IngestSource(TrackerSource):
         self._wake()
 
     def client_connected(self) -> None:
-        """The pushing app (re)connected."""
+        """The pushing app (re)connected; it may have restarted, so its clock and seqs may too."""
         if self._was_connected and not self._status.connected:
             self._status.reconnects += 1
+            with self._lock:
+                self._validator.reset()
         self._status.connected = self._was_connected = True
 
     def client_disconnected(self, reason: str = "client went away") -> None:

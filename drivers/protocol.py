@@ -12,6 +12,7 @@ faults in-line with good payloads so a source can count them and keep going.
 
 from __future__ import annotations
 
+import binascii
 import math
 import struct
 from collections.abc import Sequence
@@ -108,19 +109,16 @@ def cobs_encode(data: bytes | bytearray) -> bytes:
 
 
 def cobs_decode(data: bytes | bytearray) -> bytes:
+    if 0 in data:  # one C-speed scan instead of a check per block
+        raise ProtocolError(ErrorKind.FRAMING, f"COBS: zero byte at offset {data.index(0)}")
     out = bytearray()
     i, n = 0, len(data)
     while i < n:
         code = data[i]
-        if code == 0:
-            raise ProtocolError(ErrorKind.FRAMING, f"COBS: zero byte at offset {i}")
         end = i + code
         if end > n:
             raise ProtocolError(ErrorKind.FRAMING, f"COBS: block at offset {i} runs past the end")
-        block = data[i + 1 : end]
-        if 0 in block:
-            raise ProtocolError(ErrorKind.FRAMING, "COBS: zero byte inside a block")
-        out += block
+        out += data[i + 1 : end]
         i = end
         if code != 0xFF and i < n:
             out.append(0)
@@ -130,25 +128,12 @@ def cobs_decode(data: bytes | bytearray) -> bytes:
 # --- CRC-16/CCITT-FALSE ---------------------------------------------------------------------------
 
 
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc_table()
-
-
 def crc16_ccitt_false(data: bytes | bytearray | memoryview) -> int:
-    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor."""
-    crc = 0xFFFF
-    for byte in data:
-        crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ byte) & 0xFF]
-    return crc
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor.
+
+    That is exactly binascii's CRC-CCITT (`crc_hqx`) started from 0xFFFF, which runs in C.
+    """
+    return binascii.crc_hqx(data, 0xFFFF)
 
 
 # --- serial binary frames -----------------------------------------------------------------------

@@ -108,24 +108,67 @@ class RigidTransform:
         return {"rotation": list(self.rotation), "translation": list(self.translation)}
 
 
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+
+def _as_quat(q: np.ndarray) -> Quat:
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+
+
+def _qmul(a: Quat, b: Quat) -> Quat:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
 @dataclass(frozen=True)
 class SourceTransform:
-    """Preset basis change, then the tracking→scene rigid transform."""
+    """Preset basis change, then the tracking→scene rigid transform.
+
+    Per sample this runs in plain float arithmetic (it is on every source's hot path): positions
+    by the precomputed matrix R_scene·B, orientations by quaternions. An improper basis B = −P
+    (the `unity` mirror) conjugates a rotation exactly as the proper P does, since
+    (−P) R (−P)ᵀ = P R Pᵀ, so orientation = q_scene ⊗ q_P ⊗ q ⊗ q_P⁻¹.
+    """
 
     preset: str = "identity"
     scene: RigidTransform = field(default_factory=RigidTransform)
+    _linear: tuple[Vec3, Vec3, Vec3] = field(init=False, repr=False, compare=False)
+    _left: Quat = field(init=False, repr=False, compare=False)
+    _right: Quat = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        preset_matrix(self.preset)  # validate the name early
+        basis = preset_matrix(self.preset)  # validates the name early
+        rot_s = self.scene.matrix
+        proper = basis if np.linalg.det(basis) > 0 else -basis
+        qp, qs = _as_quat(matrix_to_quat(proper)), _as_quat(matrix_to_quat(rot_s))
+        lin = rot_s @ basis
+        object.__setattr__(self, "_linear", tuple(tuple(float(v) for v in row) for row in lin))
+        object.__setattr__(self, "_left", _qmul(qs, qp))
+        object.__setattr__(self, "_right", (-qp[0], -qp[1], -qp[2], qp[3]))
 
     def with_scene(self, scene: RigidTransform) -> SourceTransform:
         return SourceTransform(self.preset, scene)
 
+    def apply_floats(self, position: Vec3, orientation: Quat) -> tuple[Vec3, Quat]:
+        """Fast path: (position, unit quaternion x, y, z, w) as floats → world, w ≥ 0."""
+        (a, b, c), (d, e, f), (g, h, i) = self._linear
+        x, y, z = position
+        tx, ty, tz = self.scene.translation
+        pos = (a * x + b * y + c * z + tx, d * x + e * y + f * z + ty, g * x + h * y + i * z + tz)
+        q = _qmul(_qmul(self._left, orientation), self._right)
+        if q[3] < 0:
+            q = (-q[0], -q[1], -q[2], -q[3])
+        return pos, q
+
     def apply(self, position: np.ndarray, orientation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(position (3,), unit quaternion (4,)) in tracking space → world."""
-        basis = PRESETS[self.preset]
-        rot_s = self.scene.matrix
-        pos = rot_s @ (basis @ np.asarray(position, dtype=np.float64))
-        pos = pos + np.asarray(self.scene.translation)
-        rot = rot_s @ basis @ quat_to_matrix(orientation) @ basis.T
-        return pos, matrix_to_quat(rot)
+        """(position (3,), unit quaternion (4,)) in tracking space → world, as arrays."""
+        p = (float(position[0]), float(position[1]), float(position[2]))
+        pos, ori = self.apply_floats(p, _as_quat(np.asarray(orientation)))
+        return np.array(pos), np.array(ori)

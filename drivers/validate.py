@@ -99,8 +99,8 @@ class SampleValidator:
 
     def accept(self, p: PosePayload, t_host_ns: int) -> TrackerSample | None:
         """The sample for `p` received at `t_host_ns`, or None (fault counted)."""
-        quat = np.asarray(p.orientation, dtype=np.float64)
-        norm = float(np.linalg.norm(quat)) if p.is_finite() else math.nan
+        qx, qy, qz, qw = p.orientation
+        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw) if p.is_finite() else math.nan
         if not math.isfinite(norm) or norm < 1e-6:
             self.fault(ErrorKind.NAN, f"sensor {p.sensor}: non-finite or zero pose values")
             return None
@@ -119,12 +119,13 @@ class SampleValidator:
             state.unwrapper.unwrap(p.device_time_us)
         state.last_device_us, state.last_seq, state.last_host_ns = device_us, p.seq, t_host_ns
         state.bad_times_in_a_row = 0
-        pos, ori = self.transform.apply(np.asarray(p.position, dtype=np.float64), quat / norm)
+        unit = (qx / norm, qy / norm, qz / norm, qw / norm)
+        pos, ori = self.transform.apply_floats(p.position, unit)
         sample = TrackerSample(
             role=role,
             t_host_ns=t_host_ns,
-            position=pos,
-            orientation=ori,
+            position=np.array(pos),
+            orientation=np.array(ori),
             t_device_us=device_us,
             seq=p.seq,
             buttons=p.buttons,

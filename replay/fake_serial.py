@@ -8,6 +8,9 @@ pyserial like a real /dev/ttyUSB0; the test or replay player writes frames to th
 Writes block once the kernel's pty buffer (~4 KiB) is full and nobody reads: write large amounts
 from a thread (`write_in_background`) while the driver reads. `hangup()` closes the master, which
 the driver sees as a disconnect (reads on the slave fail with EIO).
+
+`VirtualSerialPort` adds hot-plug: a stable path (a symlink, like a udev /dev/serial/by-id name)
+that `unplug()` removes (hanging up the pty) and `replug()` points at a fresh pty.
 """
 
 from __future__ import annotations
@@ -15,9 +18,11 @@ from __future__ import annotations
 import contextlib
 import os
 import pty
+import tempfile
 import threading
 import tty
 from collections.abc import Iterable
+from pathlib import Path
 from types import TracebackType
 
 from drivers.protocol import PosePayload, encode_frame, encode_text, pack_pose
@@ -80,4 +85,56 @@ class PtyPair:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
+        self.close()
+
+
+class VirtualSerialPort:
+    """A pty behind a stable symlink that can be unplugged and replugged."""
+
+    def __init__(self, folder: Path | None = None) -> None:
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        if folder is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="s2stream-tty-")
+            folder = Path(self._tmp.name)
+        self.path = str(folder / "tracker0")
+        self.pty: PtyPair | None = None
+        self.replug()
+
+    @property
+    def plugged(self) -> bool:
+        return self.pty is not None
+
+    def write(self, data: bytes) -> None:
+        if self.pty is None:
+            raise OSError(f"{self.path} is unplugged")
+        self.pty.write(data)
+
+    def write_in_background(self, data: bytes) -> threading.Thread:
+        if self.pty is None:
+            raise OSError(f"{self.path} is unplugged")
+        return self.pty.write_in_background(data)
+
+    def unplug(self) -> None:
+        if self.pty is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.path)
+            self.pty.close()
+            self.pty = None
+
+    def replug(self) -> None:
+        self.unplug()
+        self.pty = PtyPair()
+        tmp_link = self.path + ".new"
+        os.symlink(self.pty.path, tmp_link)
+        os.replace(tmp_link, self.path)  # atomic: the driver never sees a half-made link
+
+    def close(self) -> None:
+        self.unplug()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+
+    def __enter__(self) -> VirtualSerialPort:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
         self.close()

@@ -10,7 +10,9 @@ A rig owns a real source (built by `drivers.registry.open_source`) and the fake 
 
 `send` is called once per test with everything the device is to deliver, so a rig that needs all
 its input up front (e.g. a replay file) fits too. `faults` lists the payload-level faults the rig
-can carry. `send_wire` (optional) injects raw wire bytes/reports for the fuzz tests.
+can carry. Optional: `send_wire` injects raw wire bytes/reports (fuzz tests); `unplug()` and
+`replug()` emulate hot-plug (the contract's hot-plug test skips rigs without them; such rigs may
+be sent to again after a replug).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from drivers.ingest import IngestSource
 from drivers.protocol import PosePayload, pack_pose
 from drivers.registry import open_source
 from replay.fake_hid import FakeHidApi, FakeHidDevice
-from replay.fake_serial import PtyPair, encode_stream
+from replay.fake_serial import VirtualSerialPort, encode_stream
 from replay.fake_usb import FakeUsbBackend, FakeUsbDevice
 
 # pid.codes test ids with no shipped profile: sources use the default role map and transform.
@@ -114,6 +116,12 @@ class HidRig:
         for r in reports:
             self.device.push_report(r)
 
+    def unplug(self) -> None:
+        self.device.unplug()
+
+    def replug(self) -> None:
+        self.device.replug()
+
     async def close(self) -> None:
         await self.source.close()
 
@@ -124,8 +132,8 @@ class SerialRig:
     def __init__(self, protocol: str) -> None:
         self.name = f"serial-{protocol}"
         self.protocol = protocol
-        self.pty = PtyPair()
-        self.source = open_source(f"serial://{self.pty.path}?protocol={protocol}&{FAST_RETRY}")
+        self.port = VirtualSerialPort()
+        self.source = open_source(f"serial://{self.port.path}?protocol={protocol}&{FAST_RETRY}")
         self._writers: list[threading.Thread] = []
 
     async def open(self) -> None:
@@ -136,11 +144,17 @@ class SerialRig:
 
     def send_wire(self, chunks: Sequence[bytes]) -> None:
         # A thread, since the pty blocks the writer once its ~4 KiB buffer is full.
-        self._writers.append(self.pty.write_in_background(b"".join(chunks)))
+        self._writers.append(self.port.write_in_background(b"".join(chunks)))
+
+    def unplug(self) -> None:
+        self.port.unplug()
+
+    def replug(self) -> None:
+        self.port.replug()
 
     async def close(self) -> None:
         await self.source.close()
-        self.pty.close()
+        self.port.close()
         for w in self._writers:
             w.join(timeout=5)
 
@@ -164,6 +178,12 @@ class UsbRig:
     def send_wire(self, transfers: Sequence[bytes]) -> None:
         for t in transfers:
             self.device.push_transfer(t)
+
+    def unplug(self) -> None:
+        self.device.unplug()
+
+    def replug(self) -> None:
+        self.device.replug()
 
     async def close(self) -> None:
         await self.source.close()
@@ -193,6 +213,12 @@ class IngestRig:
                 seq=p.seq,
                 buttons=p.buttons,
             )
+
+    def unplug(self) -> None:
+        self.source.client_disconnected("app closed its socket")
+
+    def replug(self) -> None:
+        self.source.client_connected()
 
     async def close(self) -> None:
         await self.source.close()

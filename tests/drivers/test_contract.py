@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from drivers.base import ErrorKind, Role
-from tests.drivers.harness import RIG_FACTORIES, Rig, drain_until, pose, take
+from tests.drivers.harness import RIG_FACTORIES, Rig, drain_until, eventually, pose, take
 
 RIGS: dict[str, Callable[[], Rig]] = dict(RIG_FACTORIES)
 
@@ -149,6 +149,29 @@ def test_close_ends_iteration_and_disconnects(rig_factory: Callable[[], Rig]) ->
                 await pending
 
     asyncio.run(main())
+
+
+def test_hot_plug_is_reported_and_delivery_resumes(rig_factory: Callable[[], Rig]) -> None:
+    async def body(rig: Rig) -> None:
+        unplug, replug = getattr(rig, "unplug", None), getattr(rig, "replug", None)
+        if unplug is None or replug is None:
+            pytest.skip(f"{rig.name} cannot be unplugged")
+        status = rig.source.status
+        await rig.send(stream(2))
+        await take(rig.source, 2)
+        reader = asyncio.ensure_future(take(rig.source, 3))
+        unplug()
+        await eventually(lambda: not status.connected)
+        assert status.errors[ErrorKind.DISCONNECT] == 1 and status.reconnects == 0
+        replug()
+        await eventually(lambda: status.connected)
+        # A replugged device may have rebooted: its clock and seqs restart.
+        await rig.send([pose(i, 1_000 * (i + 1), sensor=i) for i in range(3)])
+        assert [s.role for s in await reader] == [Role.HEAD, Role.LEFT_HAND, Role.RIGHT_HAND]
+        assert status.reconnects == 1 and status.errors[ErrorKind.DISCONNECT] == 1
+        assert sum(status.errors.values()) == 1
+
+    run(body, rig_factory)
 
 
 def test_info_names_kind_and_url(rig_factory: Callable[[], Rig]) -> None:
