@@ -7,14 +7,15 @@
    directions of the joint (its bone, and a second anatomical direction that fixes the twist) onto
    the same directions seen in the source joint's own frame, over all frames (weighted Kabsch).
    Second directions: body left for the spine, neck and head; torso up for the collars; the knee's
-   or elbow's bend axis for legs and arms (body left as a weak fallback for limbs that never bend);
-   the shin for ankles and feet.
+   or elbow's hinge axis for legs and arms (`HINGES`; body left / torso up as a weak fallback for
+   limbs that never bend); the shin for ankles and feet.
 3. Per frame: joints with one child take R_src·C_j, then the smallest swing that puts the bone
    exactly on the source bone (so every SMPL bone points where the source bone points, and the twist
    is the source joint's). Joints with several children (pelvis, spine3) take the Wahba best fit of
    their child bones, the spine child weighted most (see `MULTI_CHILD`). Leaves (head, wrists,
-   feet) take R_src·C_j: tracker orientations equal the source's head/hand orientations up to one
-   constant per clip.
+   feet) take R_src·C_j with C_j chosen so that their local rotation is the identity on average
+   (a forearm's twist makes bone directions a poor guide for a hand): tracker orientations equal
+   the source's head/hand orientations up to one constant per clip.
 4. Root translation = source pelvis position (optionally scaled to the SMPL body's height); local
    rotations from `global_to_local`.
 The source is first resampled to `target_fps` (world positions lerped, rotations slerped), so the
@@ -80,23 +81,30 @@ _X, _Y = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
 _Spec = tuple[Direction, list[tuple[Direction, np.ndarray | None, float]]]
 
 
+# Hinges: (upper joint, lower joint, SMPL hinge axis). A knee bends about +X; an elbow, in the
+# palms-down T-pose, swings the forearm forward: about -Y (left) / +Y (right). Where the source
+# really bends a hinge, its axis comes from the joints' relative rotations (exact for a hinge,
+# whatever the bone geometry) instead of the bend of the bones (`_bend`, the fallback).
+HINGES = {1: (1, 4, _X), 4: (1, 4, _X), 2: (2, 5, _X), 5: (2, 5, _X),
+          16: (16, 18, -_Y), 18: (16, 18, -_Y), 17: (17, 19, _Y), 19: (17, 19, _Y)}  # fmt: skip
+_MIN_HINGE_RAD = np.radians(5.0)  # r.m.s. bend below this: too little motion to find the axis
+
+
 def _specs() -> dict[int, _Spec]:
     specs: dict[int, _Spec] = {}
     for j in (3, 6, 12):
         specs[j] = (_bone(j, {3: 6, 6: 9, 12: 15}[j]), [(_LEFT_CHEST, None, 1.0)])
-    specs[15] = (_bone(12, 15), [(_LEFT_CHEST, None, 1.0)])
     for collar, shoulder in ((13, 16), (14, 17)):
         specs[collar] = (_bone(collar, shoulder), [(_TORSO_UP, None, 1.0)])
-    for hip, knee, ankle, foot in ((1, 4, 7, 10), (2, 5, 8, 11)):
+    for hip, knee, ankle, foot in ((1, 4, 7, 10), (2, 5, 8, 11)):  # leaves (feet) need no spec
         bend = _bend(hip, knee, ankle)  # a bent knee's axis points to the body's left (+X)
         specs[hip] = (_bone(hip, knee), [(bend, _X, 1.0), (_LEFT_BODY, None, 0.1)])
         specs[knee] = (_bone(knee, ankle), [(bend, _X, 1.0), (_LEFT_BODY, None, 0.1)])
         specs[ankle] = (_bone(ankle, foot), [(_bone(ankle, knee), None, 1.0)])
-        specs[foot] = (_bone(ankle, foot), [(_bone(ankle, knee), None, 1.0)])
     for sh, el, wr, sign in ((16, 18, 20, 1.0), (17, 19, 21, -1.0)):
         # T-pose, palms down: the elbow bends the forearm forward, about -Y (left) / +Y (right).
         bend, axis = _bend(sh, el, wr), -sign * _Y
-        for j, primary in ((sh, _bone(sh, el)), (el, _bone(el, wr)), (wr, _bone(el, wr))):
+        for j, primary in ((sh, _bone(sh, el)), (el, _bone(el, wr))):
             specs[j] = (primary, [(bend, axis, 1.0), (_TORSO_UP, _Y, 0.1)])
     return specs
 
@@ -127,8 +135,13 @@ def retarget(
     for j in range(NUM_JOINTS):
         if j in MULTI_CHILD:
             g[:, j] = _wahba_children(j, pos, rest)
+        elif smpl_frames:
+            g[:, j] = _from_source_frame(j, pos, frames[:, j], rest)
+        elif j in LEAVES:  # on average, the leaf's local rotation is the identity
+            c = _mean_rotation(np.swapaxes(frames[:, j], -1, -2) @ g[:, PARENTS[j]])
+            g[:, j] = frames[:, j] @ c
         else:
-            c = np.eye(3) if smpl_frames else _offset_rotation(j, pos, frames[:, j], rest)
+            c = _offset_rotation(j, pos, frames, rest)
             g[:, j] = _from_source_frame(j, pos, frames[:, j] @ c, rest)
     src_height = smpl.height * _chain_length(pos) / _chain_length(rest[None])
     scale = _height_scale(normalize_height, smpl, src_height)
@@ -182,24 +195,47 @@ def _rest_fraction(rest: np.ndarray, a: int, j: int, d: int) -> float:
     return length(a, j) / max(length(a, d), _EPS)
 
 
-def _offset_rotation(j: int, pos: np.ndarray, frame: np.ndarray, rest: np.ndarray) -> np.ndarray:
+def _offset_rotation(j: int, pos: np.ndarray, frames: np.ndarray, rest: np.ndarray) -> np.ndarray:
     """C_j: the constant that best maps joint j's SMPL rest directions onto the same directions
     seen in the source joint's frame, over the whole clip (weighted Kabsch; bone weighted 10)."""
     primary, seconds = SPECS[j]
+    frame = frames[:, j]
     rest_dirs = [primary(rest)] + [r if r is not None else d(rest) for d, r, _ in seconds]
     src_dirs = [primary(pos)] + [d(pos) for d, _, _ in seconds]
+    local = [np.einsum("tji,tj->ti", frame, s) for s in src_dirs]  # in the joint's frame
     weights = [10.0] + [w for _, _, w in seconds]
+    hinge = _hinge_axis(j, frames, local[1]) if j in HINGES else None
+    if hinge is not None:  # replaces the bend of the bones, frame by frame
+        local[1] = np.broadcast_to(hinge, local[1].shape)
     b = np.zeros((3, 3))
-    for a, s, w in zip(rest_dirs, src_dirs, weights, strict=True):
-        local = np.einsum("tji,tj->ti", frame, s)  # source direction in the joint's frame
-        b += w * np.einsum("ti,j->ij", local, _unit(a))
+    for a, s, w in zip(rest_dirs, local, weights, strict=True):
+        b += w * np.einsum("ti,j->ij", s, _unit(a))
     return _kabsch(b)
+
+
+def _hinge_axis(j: int, frames: np.ndarray, bend_local: np.ndarray) -> np.ndarray | None:
+    """The hinge's axis in joint j's source frame, or None when the clip hardly bends it.
+
+    With rel(t) = R_upper^T R_lower, the rotations rel(t) rel(0)^T (in the upper frame) and
+    rel(0)^T rel(t) (in the lower frame) all turn about the hinge axis; their principal axis is it.
+    The sign follows the bend of the bones (`bend_local`, same frame).
+    """
+    upper, lower, _ = HINGES[j]
+    rel = np.swapaxes(frames[:, upper], -1, -2) @ frames[:, lower]
+    ref = rel[:1]
+    turn = rel @ np.swapaxes(ref, -1, -2) if j == upper else np.swapaxes(ref, -1, -2) @ rel
+    v = rot.matrix_to_axis_angle(turn)
+    spread, vectors = np.linalg.eigh(v.T @ v / len(v))
+    if np.sqrt(max(spread[-1], 0.0)) < _MIN_HINGE_RAD:
+        return None
+    axis = vectors[:, -1]
+    return axis if float(axis @ bend_local.sum(0)) >= 0 else -axis
 
 
 def _from_source_frame(j: int, pos: np.ndarray, g: np.ndarray, rest: np.ndarray) -> np.ndarray:
     """Global rotation of a one-child joint or a leaf from g = R_src·C_j: leaves keep it, others
     get the smallest per-frame swing that lays their bone exactly on the source bone."""
-    if j in LEAVES:
+    if j in LEAVES:  # SMPL-22 sources: leaves keep their own frame
         return g
     primary, _ = SPECS[j]
     bone = primary(pos)
@@ -222,6 +258,11 @@ def _wahba_children(j: int, pos: np.ndarray, rest: np.ndarray) -> np.ndarray:
     for (a, c), w in pairs:
         b += w * np.einsum("ti,j->tij", _unit(pos[:, c] - pos[:, a]), _unit(rest[c] - rest[a]))
     return _kabsch(b)
+
+
+def _mean_rotation(r: np.ndarray) -> np.ndarray:
+    """Chordal mean of rotations (T, 3, 3): the rotation nearest their average matrix."""
+    return _kabsch(r.sum(0))
 
 
 def _kabsch(b: np.ndarray) -> np.ndarray:
