@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.base import ErrorKind
+from drivers.ingest import IngestSource
 from drivers.protocol import (
     POSE_PAYLOAD_SIZE,
     FrameDeframer,
@@ -112,7 +113,8 @@ def test_a_truncated_frame_or_line_loses_only_itself(payloads: list, data: st.Da
 def test_nan_and_inf_survive_both_encodings_for_the_validator(bad: float, index: int) -> None:
     values = [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]
     values[index] = bad
-    p = PosePayload(5, 1, 0, 0, (values[0], values[1], values[2]), tuple(values[3:]), 0)  # type: ignore[arg-type]
+    v = values
+    p = PosePayload(5, 1, 0, 0, (v[0], v[1], v[2]), (v[3], v[4], v[5], v[6]), 0)
     for decoded in (unpack_pose(pack_pose(p)), parse_text_line(encode_text(p))):
         assert not decoded.is_finite()
 
@@ -254,5 +256,37 @@ def test_random_wire_junk_never_breaks_a_source(rig_name: str, junk: list[bytes]
             assert rig.source.status.connected
         finally:
             await rig.close()
+
+    asyncio.run(main())
+
+
+any_float = st.floats(allow_nan=True, allow_infinity=True, width=32)
+push_args = st.tuples(
+    st.one_of(st.integers(-5, 300), st.sampled_from(["head", "left_hand", "right_hand", "tail"])),
+    st.lists(any_float, min_size=0, max_size=5),
+    st.lists(any_float, min_size=0, max_size=5),
+    st.one_of(st.none(), st.integers(0, 2**62)),
+    st.one_of(st.none(), st.integers(-(2**40), 2**40)),
+)
+
+
+@settings(max_examples=40)
+@given(st.lists(push_args, max_size=30))
+def test_random_pushes_into_the_ingest_source_are_counted_never_raised(pushes: list) -> None:
+    """Every push is either a delivered sample or exactly one counted fault."""
+
+    async def main() -> None:
+        rig = RIG_FACTORIES["ingest"]()
+        await rig.open()
+        source = rig.source
+        assert isinstance(source, IngestSource)
+        accepted = 0
+        for role, pos, ori, t_device_us, seq in pushes:
+            accepted += source.push(role, pos, ori, t_device_us=t_device_us, seq=seq)
+        status = source.status
+        assert status.samples == accepted
+        assert sum(status.errors.values()) == len(pushes) - accepted
+        assert len(await take(source, accepted)) == accepted
+        await rig.close()
 
     asyncio.run(main())

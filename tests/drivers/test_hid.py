@@ -25,10 +25,10 @@ VID, PID = 0x1209, 0x0001
 FAST = SourceOptions(backoff=Backoff(0.001, 0.004))
 
 
-def make(**kw: object) -> tuple[FakeHidDevice, FakeHidApi, HidSource]:
+def make(config: dict[str, int] | None = None) -> tuple[FakeHidDevice, FakeHidApi, HidSource]:
     dev = FakeHidDevice(VID, PID, serial="A1")
     api = FakeHidApi([dev])
-    return dev, api, HidSource(VID, PID, options=FAST, hid_module=api, **kw)  # type: ignore[arg-type]
+    return dev, api, HidSource(VID, PID, options=FAST, hid_module=api, config=config)
 
 
 def test_unknown_report_id_and_short_report_are_counted_separately() -> None:
