@@ -10,7 +10,7 @@ import sys
 from service import __version__
 
 # Command modules under service/cli/; each adds its sub-commands. Listed here so `--help` shows all.
-COMMAND_MODULES: tuple[str, ...] = ("demo", "data", "devices")
+COMMAND_MODULES: tuple[str, ...] = ("demo", "serve", "data", "train", "evaluate", "devices")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,154 @@
+"""`Settings`: every knob of the service, from (lowest to highest) defaults, a config file,
+`S2STREAM_*` environment variables, then explicit arguments (the CLI's flags).
+
+The config file is TOML or JSON with the same keys as the fields (`S2STREAM_CONFIG` or `serve
+--config` names it); an unknown key is an error naming the file, so a typo never passes silently.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, ValidationError, field_validator
+from pydantic_settings import (
+    BaseSettings,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+)
+
+LOOPBACK_HOSTS = ("127.0.0.1", "::1", "localhost")
+ROOT = Path(__file__).resolve().parents[2]
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="S2STREAM_", extra="forbid")
+
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=0, le=65535)
+    # Tokens per role (DESIGN §7). With none set the service is open, which `serve` allows only
+    # on a loopback bind; `dev_open_loopback=False` closes even loopback without a token.
+    ingest_token: str | None = None
+    subscribe_token: str | None = None
+    admin_token: str | None = None
+    dev_open_loopback: bool = True
+    # Model: a checkpoint file; else the newest checkpoints/*.pt; else refuse unless `untrained`.
+    checkpoint: Path | None = None
+    checkpoint_dir: Path = ROOT / "checkpoints"
+    untrained: bool = False
+    untrained_config: str = "realtime"
+    seed: int = 0
+    # Where uploads and recordings live.
+    data_dir: Path = ROOT / "var"
+    # Limits.
+    max_sessions: int = Field(default=16, ge=1)
+    max_message_bytes: int = Field(default=64 * 1024, ge=256)
+    max_upload_bytes: int = Field(default=64 * 1024 * 1024, ge=1024)
+    max_request_bytes: int = Field(default=256 * 1024, ge=1024)
+    # Hub: per-subscriber queue (latest frame wins past it) and the resume buffer.
+    subscriber_queue: int = Field(default=8, ge=1)
+    resume_frames: int = Field(default=300, ge=0)
+    # Worker: frames a session may have waiting for the model before the oldest are dropped.
+    max_model_backlog: int = Field(default=40, ge=1)
+    worker_threads: int = Field(default=1, ge=1)
+    # Assembler timing (ms): hold a silent tracker, then mark it lost.
+    hold_ms: int = Field(default=100, ge=0)
+    lost_ms: int = Field(default=500, ge=1)
+    tick_ms: int = Field(default=20, ge=1)
+    # Scene point count for uploads (surface samples of meshes).
+    scene_points: int = Field(default=100_000, ge=1000)
+    tls_certfile: Path | None = None
+    tls_keyfile: Path | None = None
+    log_level: Literal["debug", "info", "warning", "error"] = "info"
+
+    @field_validator("ingest_token", "subscribe_token", "admin_token")
+    @classmethod
+    def _token_not_blank(cls, v: str | None) -> str | None:
+        if v is not None and len(v.strip()) < 8:
+            raise ValueError("a token must have at least 8 characters")
+        return v
+
+    @property
+    def has_tokens(self) -> bool:
+        return any((self.ingest_token, self.subscribe_token, self.admin_token))
+
+    @property
+    def recordings_dir(self) -> Path:
+        return self.data_dir / "recordings"
+
+    @property
+    def scenes_dir(self) -> Path:
+        return self.data_dir / "scenes"
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        return (init_settings, env_settings, _FileSource(settings_cls))
+
+
+class _FileSource(PydanticBaseSettingsSource):
+    """The config file named by `S2STREAM_CONFIG` (set by `load_settings(config=…)`)."""
+
+    def get_field_value(self, field: Any, field_name: str) -> tuple[Any, str, bool]:
+        return None, field_name, False
+
+    def __call__(self) -> dict[str, Any]:
+        import os
+
+        path = os.environ.get("S2STREAM_CONFIG")
+        return read_config_file(Path(path)) if path else {}
+
+
+def read_config_file(path: Path) -> dict[str, Any]:
+    """Keys of a TOML (or .json) config file; errors name the file."""
+    if not path.is_file():
+        raise ValueError(f"{path}: no such config file")
+    try:
+        text = path.read_text(encoding="utf-8")
+        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (UnicodeDecodeError, json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"{path}: not valid {path.suffix.lstrip('.') or 'toml'}: {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: the config must be a table of keys")
+    unknown = sorted(set(data) - set(Settings.model_fields) - {"config"})
+    if unknown:
+        raise ValueError(
+            f"{path}: unknown key(s) {unknown}; accepted: {', '.join(Settings.model_fields)}"
+        )
+    data.pop("config", None)
+    return data
+
+
+def load_settings(config: Path | None = None, **overrides: Any) -> Settings:
+    """Settings from defaults < config file < environment < `overrides` (None values ignored)."""
+    import os
+
+    given = {k: v for k, v in overrides.items() if v is not None}
+    previous = os.environ.get("S2STREAM_CONFIG")
+    if config is not None:
+        os.environ["S2STREAM_CONFIG"] = str(config)
+    try:
+        return Settings(**given)
+    except ValidationError as exc:
+        where = f"config {config}" if config else "settings"
+        first = exc.errors()[0]
+        loc = ".".join(str(p) for p in first["loc"])
+        raise ValueError(f"{where}: {loc}: {first['msg']}") from None
+    finally:
+        if config is not None:
+            if previous is None:
+                os.environ.pop("S2STREAM_CONFIG", None)
+            else:
+                os.environ["S2STREAM_CONFIG"] = previous
+
+
+def is_loopback(host: str) -> bool:
+    return host in LOOPBACK_HOSTS or host.startswith("127.")

@@ -1,0 +1,125 @@
+"""`SessionManager`: creates, finds and closes sessions, and owns what they share (the model
+store, the scene store and the one model worker)."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from typing import Any
+
+from drivers.calibration import Calibration
+from drivers.registry import open_source, schemes
+from service import sources as _sources  # noqa: F401  (registers replay+hid:)
+from service.core.config import Settings
+from service.models import ModelStore, shipped_checkpoint
+from service.scenes import SceneStore
+from service.schemas import SessionCreate
+from service.session import Session, SessionConfig
+from service.worker import ModelWorker
+
+log = logging.getLogger(__name__)
+
+
+class NotFound(LookupError):
+    pass
+
+
+class SessionManager:
+    def __init__(self, settings: Settings, *, source_inject: dict[str, Any] | None = None) -> None:
+        self.settings = settings
+        default = settings.checkpoint or shipped_checkpoint(settings.checkpoint_dir)
+        self.models = ModelStore(
+            default=default,
+            untrained=settings.untrained,
+            config=settings.untrained_config,
+            seed=settings.seed,
+        )
+        self.scenes = SceneStore(settings.scenes_dir, n_points=settings.scene_points)
+        self.worker = ModelWorker(max_backlog=settings.max_model_backlog)
+        self.sessions: dict[str, Session] = {}
+        self._inject = dict(source_inject or {})
+        self.started = False
+
+    async def start(self) -> None:
+        """Load the default model and the built-in scenes (off the loop), start the worker."""
+        await asyncio.to_thread(self.models.default)
+        await asyncio.to_thread(self.scenes.builtin)
+        self.worker.start()
+        self.started = True
+
+    async def stop(self) -> None:
+        for session in list(self.sessions.values()):
+            await session.close("server shutting down")
+        self.sessions.clear()
+        self.worker.stop()
+
+    def get(self, session_id: str) -> Session:
+        s = self.sessions.get(session_id)
+        if s is None:
+            raise NotFound(f"no session {session_id!r}")
+        return s
+
+    async def create(self, req: SessionCreate) -> Session:
+        if len(self.sessions) >= self.settings.max_sessions:
+            raise ValueError(f"session limit reached ({self.settings.max_sessions})")
+        model = await asyncio.to_thread(self.models.resolve, req.checkpoint)
+        cfg = model.model.cfg
+        stride = req.sampler.stride
+        if stride is not None and not 1 <= stride < cfg.window:
+            raise ValueError(f"sampler.stride must be in [1, {cfg.window - 1}], got {stride}")
+        steps = req.sampler.steps
+        if steps is not None and steps > cfg.diffusion.t_start:
+            raise ValueError(f"sampler.steps must be ≤ {cfg.diffusion.t_start}, got {steps}")
+        scene_ref = req.scene or ("floor" if model.model.uses_scene else None)
+        entry = None
+        if scene_ref is not None:
+            entry = await asyncio.to_thread(
+                self.scenes.resolve, scene_ref, req.scene_up_axis, req.scene_unit_scale
+            )
+        cal = Calibration.from_json(req.calibration) if req.calibration is not None else None
+        try:
+            source = open_source(req.source, **self._inject_for(req.source))
+        except ValueError as exc:
+            raise SourceError(str(exc)) from None
+        config = SessionConfig(
+            source_url=req.source,
+            model=model,
+            scene=entry.scene if entry else None,
+            scene_id=entry.id if entry else None,
+            steps=steps,
+            stride=stride,
+            guidance=req.sampler.guidance,
+            seed=self.settings.seed if req.sampler.seed is None else req.sampler.seed,
+            calibration=cal,
+            name=req.name,
+            hold_ms=self.settings.hold_ms,
+            lost_ms=self.settings.lost_ms,
+            tick_ms=self.settings.tick_ms,
+            hub_queue=self.settings.subscriber_queue,
+            resume_frames=self.settings.resume_frames,
+        )
+        session = Session(config, source, self.worker, recordings_dir=self.settings.recordings_dir)
+        self.sessions[session.id] = session
+        if req.record:
+            session.start_recording()
+        session.start()
+        return session
+
+    def _inject_for(self, url: str) -> dict[str, Any]:
+        """Test doubles below our code (a fake hidapi module, a pyusb backend) for this scheme."""
+        scheme = url.partition(":")[0].lower()
+        wanted = {"hid": "hid_module", "usb": "usb_backend"}.get(scheme)
+        return {wanted: self._inject[wanted]} if wanted in self._inject else {}
+
+    async def delete(self, session_id: str) -> None:
+        session = self.get(session_id)
+        del self.sessions[session_id]
+        await session.close("deleted")
+
+
+class SourceError(ValueError):
+    """A source URL that cannot be opened as given (400 with the accepted schemes)."""
+
+    @property
+    def accepted(self) -> list[str]:
+        return [f"{name}:" for name in schemes()]

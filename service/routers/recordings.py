@@ -1,0 +1,60 @@
+"""Recordings: start/stop per session (`/v1/sessions/{id}/recording`), list and download."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from fastapi import APIRouter
+from fastapi.responses import FileResponse
+
+from service.deps import AdminAuth, ManagerDep, SessionDep, SettingsDep
+from service.manager import NotFound
+from service.schemas import RecordingStart
+
+router = APIRouter(tags=["recordings"], dependencies=[AdminAuth])
+
+
+@router.post("/v1/sessions/{session_id}/recording", status_code=201)
+async def start_recording(
+    session: SessionDep, body: RecordingStart | None = None
+) -> dict[str, Any]:
+    info = session.start_recording(body.name if body else None)
+    return info.describe()
+
+
+@router.delete("/v1/sessions/{session_id}/recording")
+async def stop_recording(session: SessionDep) -> dict[str, Any]:
+    info = session.stop_recording()
+    if info is None:
+        raise ValueError(f"session {session.id} is not recording")
+    return info.describe()
+
+
+@router.get("/v1/recordings")
+async def list_recordings(settings: SettingsDep, manager: ManagerDep) -> list[dict[str, Any]]:
+    live = {
+        name: (s.id, info) for s in manager.sessions.values() for name, info in s.recordings.items()
+    }
+    out: list[dict[str, Any]] = []
+    directory = settings.recordings_dir
+    for path in sorted(directory.glob("*.mcap")) if directory.is_dir() else []:
+        entry: dict[str, Any] = {"name": path.name, "bytes": path.stat().st_size}
+        if path.name in live:
+            sid, info = live[path.name]
+            entry.update(session=sid, **info.describe())
+        out.append(entry)
+    return out
+
+
+@router.get("/v1/recordings/{name}")
+async def download_recording(name: str, settings: SettingsDep) -> FileResponse:
+    path = _recording_path(settings.recordings_dir, name)
+    return FileResponse(path, media_type="application/octet-stream", filename=path.name)
+
+
+def _recording_path(directory: Path, name: str) -> Path:
+    path = (directory / name).resolve()
+    if path.parent != directory.resolve() or path.suffix != ".mcap" or not path.is_file():
+        raise NotFound(f"no recording {name!r}")
+    return path

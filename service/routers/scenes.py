@@ -1,0 +1,62 @@
+"""`/v1/scenes`: upload (raw body, `?filename=room.glb&up_axis=z&unit_scale=1`) and list."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from typing import Any, Literal
+
+from fastapi import APIRouter, Query, Request
+
+from service.deps import AdminAuth, ManagerDep, SettingsDep, SubscribeAuth
+from service.errors import PayloadTooLarge
+from service.manager import NotFound
+
+router = APIRouter(prefix="/v1/scenes", tags=["scenes"])
+
+
+@router.post("", status_code=201, dependencies=[AdminAuth])
+async def upload_scene(
+    request: Request,
+    manager: ManagerDep,
+    settings: SettingsDep,
+    filename: str = Query(..., min_length=1, max_length=200),
+    up_axis: Literal["y", "z"] = "y",
+    unit_scale: float = Query(1.0, gt=0),
+    name: str = Query("", max_length=64),
+) -> dict[str, Any]:
+    limit = settings.max_upload_bytes
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise PayloadTooLarge(f"upload of {declared} bytes exceeds the limit of {limit} bytes")
+    chunks: list[bytes] = []
+    size = 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise PayloadTooLarge(f"upload exceeds the limit of {limit} bytes")
+        chunks.append(chunk)
+    store = manager.scenes
+    path = store.save_upload(b"".join(chunks), filename)
+    try:
+        entry = await asyncio.to_thread(
+            store.add_file, path, up_axis=up_axis, unit_scale=unit_scale, name=name or filename
+        )
+    except ValueError as exc:
+        with contextlib.suppress(OSError):
+            path.unlink()
+        raise ValueError(str(exc).replace(path.name, filename)) from None
+    return entry.describe()
+
+
+@router.get("", dependencies=[SubscribeAuth])
+async def list_scenes(manager: ManagerDep) -> list[dict[str, Any]]:
+    return [e.describe() for e in manager.scenes.list()]
+
+
+@router.get("/{scene_id}", dependencies=[SubscribeAuth])
+async def get_scene(scene_id: str, manager: ManagerDep) -> dict[str, Any]:
+    entry = manager.scenes.get(scene_id)
+    if entry is None:
+        raise NotFound(f"no scene {scene_id!r}")
+    return entry.describe()

@@ -1,0 +1,401 @@
+"""`Session`: one tracker source through to one pose stream.
+
+A session owns its source, frame assembler, ring buffer, model job (sampler state, run by the
+shared `ModelWorker`), hub and optional recorder, and runs as its own asyncio task: a fault in one
+session (its source dies, its model window fails) changes only its own state, never another's.
+
+States: starting → live; `degraded` while the source is disconnected (drivers retry with
+back-off and the session recovers by itself); `tracking_lost` once a tracker is silent past the
+assembler's timeout (no frames are published, no motion is invented; the stream restarts fresh when
+tracking returns); `ended` when a finite source (a replay) is exhausted; `failed` on an error that
+cannot recover; `closed` after DELETE or shutdown. Changes are broadcast to subscribers.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+import uuid
+from collections import deque
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from drivers.assembler import AssembledFrame, AssemblerConfig, FrameAssembler, Tick
+from drivers.base import TrackerSample, TrackerSource
+from drivers.calibration import Calibration, calibrate
+from drivers.clock import ClockOffsetEstimator
+from drivers.ingest import IngestSource
+from drivers.pump import pump
+from drivers.ring import RingBuffer
+from model.scene import Scene
+from replay import schemas as sc
+from replay.recorder import Recorder, RecorderState
+from replay.source import ReplaySource
+from service import __version__
+from service.batching import SessionSampler
+from service.hub import Hub
+from service.models import LoadedModel
+from service.wire import FrameFlag, PublishedFrame
+from service.worker import ModelJob, ModelWorker
+
+log = logging.getLogger(__name__)
+RECENT_SAMPLES_S = 10.0  # raw samples kept for a calibration capture
+
+
+@dataclass
+class SessionConfig:
+    source_url: str
+    model: LoadedModel
+    scene: Scene | None
+    scene_id: str | None
+    steps: int | None = None
+    stride: int | None = None
+    guidance: bool = True
+    seed: int = 0
+    calibration: Calibration | None = None
+    name: str = ""
+    hold_ms: int = 100
+    lost_ms: int = 500
+    tick_ms: int = 20
+    hub_queue: int = 8
+    resume_frames: int = 300
+
+
+@dataclass
+class RecordingInfo:
+    name: str
+    path: Path
+    recorder: Recorder
+    started_ns: int = field(default_factory=time.monotonic_ns)
+
+    def describe(self) -> dict[str, Any]:
+        st = self.recorder.status
+        return {
+            "name": self.name,
+            "state": st.state.value,
+            "messages": st.messages,
+            "error": st.error,
+            "bytes": self.path.stat().st_size if self.path.exists() else 0,
+        }
+
+
+class _RecorderSlot:
+    """What the pump writes to: forwards to the session's current recorder, if any."""
+
+    def __init__(self) -> None:
+        self.current: Recorder | None = None
+
+    def write_sample(self, s: TrackerSample) -> None:
+        if self.current is not None:
+            self.current.write_sample(s)
+
+    def write_tick(self, t_now_ns: int) -> None:
+        if self.current is not None:
+            self.current.write_tick(t_now_ns)
+
+    def write_frame(self, f: AssembledFrame) -> None:
+        if self.current is not None:
+            self.current.write_frame(f)
+
+
+class Session:
+    def __init__(
+        self,
+        config: SessionConfig,
+        source: TrackerSource,
+        worker: ModelWorker,
+        *,
+        recordings_dir: Path,
+        session_id: str | None = None,
+    ) -> None:
+        self.id = session_id or uuid.uuid4().hex[:12]
+        self.config = config
+        self.source = source
+        self.worker = worker
+        self.recordings_dir = recordings_dir
+        self.created_ns = time.monotonic_ns()
+        self.state = "starting"
+        self.reason: str | None = None
+        cfg = config.model.model.cfg
+        self.assembler = FrameAssembler(
+            AssemblerConfig(
+                fps=round(cfg.fps),
+                max_wait_ns=config.hold_ms * 1_000_000,
+                max_interp_gap_ns=config.hold_ms * 1_000_000,
+                lost_after_ns=config.lost_ms * 1_000_000,
+            )
+        )
+        self.ring = RingBuffer(2 * cfg.window)
+        # Frames leave the model in bursts of `stride`: a queue shorter than two bursts would drop
+        # frames even for a client that keeps up.
+        queue = max(config.hub_queue, 2 * (config.stride or cfg.stride))
+        self.hub = Hub(queue=queue, resume_frames=config.resume_frames)
+        self.calibration = config.calibration
+        self.recent: deque[TrackerSample] = deque()
+        self.app_clock = ClockOffsetEstimator() if isinstance(source, IngestSource) else None
+        self.recording: RecordingInfo | None = None
+        self.recordings: dict[str, RecordingInfo] = {}
+        self._slot = _RecorderSlot()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._task: asyncio.Task[None] | None = None
+        self.job = ModelJob(
+            make_sampler=self._make_sampler,
+            deliver=self._deliver_threadsafe,
+            on_error=self._error_threadsafe,
+            base_flags=int(FrameFlag.UNTRAINED) if config.model.untrained else 0,
+        )
+        self.frames_assembled = 0
+        self.frames_invalid = 0
+
+    def _make_sampler(self) -> SessionSampler:
+        c = self.config
+        return SessionSampler(
+            c.model.model,
+            c.scene if c.model.model.uses_scene else None,
+            seed=c.seed,
+            stride=c.stride,
+            guidance=c.guidance,
+            steps=c.steps,
+        )
+
+    # --- lifecycle ------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self.worker.add(self.job)
+        self._task = asyncio.create_task(self._run(), name=f"session-{self.id}")
+
+    async def _run(self) -> None:
+        try:
+            await self._open_with_retry()
+            replay_recorded = isinstance(self.source, ReplaySource) and self.source.clock == (
+                "recorded"
+            )
+            inputs = self.source.inputs() if replay_recorded else self._samples()  # type: ignore[attr-defined]
+            await pump(
+                self._calibrated(inputs),
+                self.assembler,
+                self._on_frame,
+                recorder=self._slot,
+                tick_s=None if replay_recorded else self.config.tick_ms / 1000,
+            )
+            self.worker.flush(self.job)
+            self._set_state("ended", "the source has no more samples")
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # the session fails alone; the service and others go on
+            log.exception("session %s failed", self.id)
+            self._set_state("failed", f"{type(exc).__name__}: {exc}")
+
+    async def _open_with_retry(self) -> None:
+        delay = 0.1
+        while True:
+            try:
+                await self.source.open()
+                return
+            except OSError as exc:
+                self._set_state("degraded", f"cannot open source: {exc}")
+                await asyncio.sleep(delay)
+                delay = min(delay * 2, 5.0)
+
+    async def _samples(self) -> AsyncIterator[TrackerSample | Tick]:
+        async for s in self.source:
+            yield s
+
+    async def _calibrated(
+        self, inputs: AsyncIterator[TrackerSample | Tick]
+    ) -> AsyncIterator[TrackerSample | Tick]:
+        async for item in inputs:
+            if isinstance(item, TrackerSample):
+                self._remember(item)
+                if self.calibration is not None:
+                    item = self.calibration.apply(item)
+            yield item
+
+    def _remember(self, s: TrackerSample) -> None:
+        self.recent.append(s)
+        horizon = s.t_host_ns - int(RECENT_SAMPLES_S * 1e9)
+        while self.recent and self.recent[0].t_host_ns < horizon:
+            self.recent.popleft()
+        if self.app_clock is not None and s.t_device_us is not None:
+            self.app_clock.update(s.t_device_us, s.t_host_ns)
+
+    async def close(self, reason: str = "session closed") -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._task
+        self.worker.remove(self.job)
+        with contextlib.suppress(Exception):
+            await self.source.close()
+        self.stop_recording()
+        self._set_state("closed", reason)
+        self.hub.close()
+
+    # --- frames ---------------------------------------------------------------------------------
+
+    def _on_frame(self, frame: AssembledFrame) -> None:
+        self.frames_assembled += 1
+        self.ring.append(frame)
+        if not self.source.status.connected:
+            self._set_state("degraded", self.source.status.last_error or "source disconnected")
+        if not frame.valid:
+            self.frames_invalid += 1
+            if self.state != "tracking_lost" and self.source.status.connected:
+                self._set_state("tracking_lost", "a tracker is silent past the timeout")
+            return
+        if self.state in ("tracking_lost", "degraded"):
+            self.worker.reset(self.job)  # restart the stream: nothing from before the gap
+        if self.state != "live":
+            self._set_state("live", None)
+        self.worker.submit(self.job, frame, self._app_time(frame.t_capture_ns))
+
+    def _app_time(self, t_capture_ns: int) -> int | None:
+        clock = self.app_clock
+        if clock is None or not clock.ready or t_capture_ns == 0:
+            return None
+        return t_capture_ns - clock.offset_ns
+
+    def _deliver_threadsafe(self, frames: list[PublishedFrame]) -> None:
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            loop.call_soon_threadsafe(self._deliver, frames)
+
+    def _deliver(self, frames: list[PublishedFrame]) -> None:
+        for f in frames:
+            self.hub.publish(f)
+            rec = self._slot.current
+            if rec is not None:
+                rec.write_pose(_pose_record(f))
+
+    def _error_threadsafe(self, reason: str) -> None:
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            loop.call_soon_threadsafe(self._set_state, "failed", reason)
+
+    def _set_state(self, state: str, reason: str | None) -> None:
+        if state == self.state and reason == self.reason:
+            return
+        if self.state in ("closed", "failed") and state != "closed":
+            return
+        self.state, self.reason = state, reason
+        log.info("session %s: %s%s", self.id, state, f" ({reason})" if reason else "")
+        self.hub.broadcast({"type": "status", "state": state, "reason": reason})
+
+    # --- calibration ----------------------------------------------------------------------------
+
+    def calibrate_from_capture(self, *, window_s: float, **kwargs: Any) -> Calibration:
+        if not self.recent:
+            raise ValueError("no tracker samples yet: cannot calibrate")
+        end = self.recent[-1].t_host_ns
+        capture = [s for s in self.recent if s.t_host_ns >= end - int(window_s * 1e9)]
+        cal = calibrate(capture, **kwargs)
+        self.set_calibration(cal)
+        return cal
+
+    def set_calibration(self, cal: Calibration) -> None:
+        self.calibration = cal
+        if self.recording is not None:
+            self.recording.recorder.write_metadata("calibration", {"calibration": cal.dumps()})
+        self.worker.reset(self.job)  # the body moved in the scene: do not blend across it
+
+    # --- recording ------------------------------------------------------------------------------
+
+    def start_recording(self, name: str | None = None) -> RecordingInfo:
+        if self.recording is not None and self.recording.recorder.ok:
+            raise ValueError(f"session {self.id} is already recording {self.recording.name!r}")
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        name = name or f"{self.id}-{stamp}-{len(self.recordings)}"
+        name = name if name.endswith(".mcap") else name + ".mcap"
+        if name in self.recordings:
+            raise ValueError(f"recording {name!r} exists in session {self.id}")
+        self.recordings_dir.mkdir(parents=True, exist_ok=True)
+        path = self.recordings_dir / name
+        meta = sc.SessionMeta(
+            software_version=__version__,
+            source_url=self.config.source_url,
+            config={"model": self.config.model.describe(), "scene": self.config.scene_id},
+            calibration=self.calibration.to_json() if self.calibration else None,
+            scene_hash=self.config.scene.content_hash() if self.config.scene else "",
+            checkpoint_hash=self.config.model.sha256,
+        )
+        info = RecordingInfo(name, path, Recorder(path, meta))
+        self.recordings[name] = info
+        self.recording = info
+        self._slot.current = info.recorder
+        return info
+
+    def stop_recording(self) -> RecordingInfo | None:
+        info = self.recording
+        if info is None:
+            return None
+        self._slot.current = None
+        self.recording = None
+        info.recorder.close()
+        return info
+
+    def recording_check(self) -> None:
+        """A failed recorder (full disk) stops recording; the session goes on."""
+        info = self.recording
+        if info is not None and info.recorder.status.state is RecorderState.FAILED:
+            self._slot.current = None
+            self.recording = None
+            self.hub.broadcast(
+                {"type": "status", "state": self.state, "recording": info.describe()}
+            )
+
+    # --- view -----------------------------------------------------------------------------------
+
+    def describe(self) -> dict[str, Any]:
+        self.recording_check()
+        st = self.job.stats
+        a = self.assembler.stats
+        return {
+            "id": self.id,
+            "name": self.config.name,
+            "state": self.state,
+            "reason": self.reason,
+            "source": {"url": self.config.source_url, **self.source.status.as_dict()},
+            "scene": self.config.scene_id,
+            "model": self.config.model.describe(),
+            "untrained": self.config.model.untrained,
+            "sampler": {
+                "steps": self.config.steps,
+                "stride": self.job.stride,
+                "guidance": self.config.guidance,
+            },
+            "frames": {
+                "assembled": self.frames_assembled,
+                "invalid": self.frames_invalid,
+                "published": self.hub.published,
+                "last_seq": self.hub.last_seq,
+                "model_windows": st.windows,
+                "batched_windows": st.batched_windows,
+                "dropped_backlog": st.dropped_backlog,
+                "dropped_subscribers": self.hub.dropped,
+                "resets": st.resets,
+                "assembler_dropped": a.duplicate + a.out_of_order + a.non_finite,
+                "ring_fill": round(self.ring.fill, 3),
+            },
+            "subscribers": self.hub.subscribers,
+            "subscriber_stats": self.hub.describe_subscribers(),
+            "finished_subscribers": list(self.hub.finished),
+            "calibration": self.calibration.to_json() if self.calibration else None,
+            "recording": self.recording.describe() if self.recording else None,
+        }
+
+
+def _pose_record(f: PublishedFrame) -> sc.PoseRecord:
+    return sc.PoseRecord(
+        seq=f.seq,
+        t_capture_ns=f.t_capture_ns,
+        t_publish_ns=time.monotonic_ns(),
+        root_translation=f.root_translation,
+        rotations=f.rotations("quat"),
+        joints=f.joints,
+        flags=int(f.flags),
+    )
