@@ -15,12 +15,18 @@ import asyncio
 import dataclasses
 import time
 from collections.abc import AsyncIterator, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from urllib.parse import parse_qsl, urlsplit
 
+import numpy as np
+
 from drivers.assembler import Tick
-from drivers.base import SourceInfo, TrackerSample, TrackerSource
+from drivers.base import Role, SourceInfo, TrackerSample, TrackerSource
+from drivers.protocol import PosePayload
+from drivers.registry import register_scheme
+from drivers.urls import SourceUrl
+from drivers.validate import SampleValidator, ValidatorConfig
 from replay.reader import RecordingReader, iter_inputs
 
 _ACCEPTED = "speed (≥ 0), loop (0/1), clock (recorded|live)"
@@ -105,10 +111,12 @@ class _Looper:
 
 
 class ReplaySource(TrackerSource):
+    """One stream per open: `inputs()` and iterating the source share the position in the file."""
+
     def __init__(self, url: str) -> None:
         self.options = parse_replay_url(url)
         super().__init__(SourceInfo(kind="replay", url=url, ids={"path": str(self.options.path)}))
-        self._open_flag = False
+        self._stream: AsyncIterator[TrackerSample | Tick] | None = None
 
     @property
     def clock(self) -> str:
@@ -116,16 +124,34 @@ class ReplaySource(TrackerSource):
 
     async def _open(self) -> None:
         RecordingReader(self.options.path)  # FileNotFoundError naming the path
-        self._open_flag = True
+        # The checks every source applies (NaN, order, absurd times), on the unwrapped times.
+        checks = ValidatorConfig(wrapping=False)
+        self._validator = SampleValidator(
+            self.status, role_map={int(r): r for r in Role}, config=checks
+        )
+        self._closed = asyncio.Event()
+        self._stream = self._paced()
         self.status.connected = True
 
     async def _close(self) -> None:
-        self._open_flag = False
+        # Wakes a paced wait; the stream then ends, so pending reads get StopAsyncIteration.
+        if self._stream is not None:
+            self._closed.set()
+            self._stream = None
 
     async def _samples(self) -> AsyncIterator[TrackerSample]:
         async for item in self.inputs():
             if isinstance(item, TrackerSample):
                 yield item
+
+    async def inputs(self) -> AsyncIterator[TrackerSample | Tick]:
+        """Samples (and, on the recorded clock, ticks) in recorded order, paced by `speed`."""
+        while (stream := self._stream) is not None:
+            try:
+                item = await anext(stream)
+            except StopAsyncIteration:
+                return
+            yield item
 
     def _passes(self) -> Iterator[TrackerSample | Tick]:
         looper = _Looper()
@@ -140,36 +166,71 @@ class ReplaySource(TrackerSource):
                 return
             looper.new_pass(last - first)
 
-    async def inputs(self) -> AsyncIterator[TrackerSample | Tick]:
-        """Samples (and, on the recorded clock, ticks) in recorded order, paced by `speed`."""
+    async def _paced(self) -> AsyncIterator[TrackerSample | Tick]:
         live, speed = self.options.clock == "live", self.options.speed
         t0: int | None = None
         wall0 = time.monotonic_ns()
         for item in self._passes():
-            if not self._open_flag:
-                return
             if live and isinstance(item, Tick):
                 continue
             t = _time(item)
             t0 = t if t0 is None else t0
-            if speed > 0:
-                due = wall0 + int((t - t0) / speed)
-                delay = due - time.monotonic_ns()
-                if delay > 0:
-                    await asyncio.sleep(delay / 1e9)
-            else:
-                await asyncio.sleep(0)  # stay cancellable and fair when unpaced
-            if live and isinstance(item, TrackerSample):
-                dev = item.t_device_us
-                item = dataclasses.replace(
-                    item,
-                    t_host_ns=time.monotonic_ns(),
-                    t_device_us=None if dev is None else int(dev / speed),
-                )
+            delay = wall0 + int((t - t0) / speed) - time.monotonic_ns() if speed > 0 else 0
+            if await self._closed_within(max(delay, 0) / 1e9):
+                return
             if isinstance(item, TrackerSample):
-                self.status.count_sample(item.t_host_ns)
+                if live:
+                    item = _restamp(item, speed)
+                checked = self._check(item)
+                if checked is None:
+                    continue
+                item = checked
             yield item
 
+    async def _closed_within(self, seconds: float) -> bool:
+        """Wait `seconds` (0: just yield to the loop); True as soon as the source is closed."""
+        if seconds <= 0:
+            await asyncio.sleep(0)
+            return self._closed.is_set()
+        try:
+            await asyncio.wait_for(self._closed.wait(), seconds)
+        except TimeoutError:
+            return False
+        return True
 
-def open_replay(url: str) -> ReplaySource:
-    return ReplaySource(url)
+    def _check(self, s: TrackerSample) -> TrackerSample | None:
+        """Count faults like a live source; pass good samples through bit for bit."""
+        dev = s.t_device_us if s.t_device_us is not None else s.t_host_ns // 1000
+        payload = PosePayload(
+            dev,
+            (s.seq or 0) % 256,
+            int(s.role),
+            s.flags,
+            tuple(float(v) for v in s.position),  # type: ignore[arg-type]
+            tuple(float(v) for v in s.orientation),  # type: ignore[arg-type]
+            s.buttons,
+        )
+        checked = self._validator.accept(payload, s.t_host_ns)
+        if checked is None:
+            return None
+        norm = float(np.linalg.norm(s.orientation))
+        return s if abs(norm - 1.0) < 1e-6 else replace(s, orientation=checked.orientation)
+
+
+def _restamp(s: TrackerSample, speed: float) -> TrackerSample:
+    dev = s.t_device_us
+    return replace(
+        s, t_host_ns=time.monotonic_ns(), t_device_us=None if dev is None else int(dev / speed)
+    )
+
+
+def replay_factory(url: SourceUrl, **_inject: object) -> ReplaySource:
+    return ReplaySource(url.raw)
+
+
+register_scheme(
+    "replay",
+    replay_factory,
+    options=("speed", "loop", "clock"),
+    help="replay:///abs/file.mcap[?speed=1&loop=0&clock=recorded|live] a recorded session",
+)

@@ -16,8 +16,8 @@ MS = 1_000_000
 def session_stream(
     seconds: float = 2.0, rate: int = 90, seed: int = 0, gap: tuple[float, float] | None = None
 ) -> list[TrackerSample | Tick]:
-    """Three roles at `rate` Hz with receive jitter, random drops, a duplicate and a late packet
-    now and then; during `gap` (seconds) every tracker is silent and only clock ticks arrive."""
+    """What a source delivers: three roles at `rate` Hz with receive jitter and random drops;
+    during `gap` (seconds) every tracker is silent and only clock ticks arrive."""
     rng = np.random.default_rng(seed)
     out: list[TrackerSample | Tick] = []
     period_us = 1_000_000 // rate
@@ -45,6 +45,4 @@ def session_stream(
                 device_id="fake",
             )
             out.append(s)
-            if rng.random() < 0.02:
-                out.append(s)  # a duplicate
     return out

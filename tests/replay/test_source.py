@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import itertools
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -78,7 +77,9 @@ def test_loop_continues_time_and_sequence(tmp_path: Path) -> None:
     once = record_live_session(path)
     n_inputs = len(read_recording(path).inputs)
 
-    async def run() -> tuple[list[TrackerSample | Tick], FrameAssembler, list[AssembledFrame]]:
+    async def run() -> tuple[
+        list[TrackerSample | Tick], FrameAssembler, list[AssembledFrame], dict
+    ]:
         src, asm, got, frames = (
             ReplaySource(f"replay:{path}?speed=0&loop=1"),
             FrameAssembler(),
@@ -91,16 +92,14 @@ def test_loop_continues_time_and_sequence(tmp_path: Path) -> None:
                 frames += asm.feed(item)
                 if len(got) == int(2.5 * n_inputs):
                     break
-        return got, asm, frames
+        return got, asm, frames, src.status.errors
 
-    got, asm, frames = asyncio.run(run())
+    got, asm, frames, src_errors = asyncio.run(run())
     times = [x.t_now_ns if isinstance(x, Tick) else x.t_host_ns for x in got]
     assert times == sorted(times)
-    samples = [x for x in got if isinstance(x, TrackerSample)]
-    keys = [(s.role, s.t_device_us) for s in samples]
-    dups = sum(1 for a, b in itertools.pairwise(keys) if a == b)
-    # Across the passes the assembler drops only the recording's own duplicates: the seams join.
-    assert dups > 0 and asm.stats.duplicate == dups and asm.stats.out_of_order == 0
+    # The passes join: no sample is a duplicate or out of order for the source or the assembler.
+    assert sum(src_errors.values()) == 0
+    assert asm.stats.duplicate == asm.stats.out_of_order == 0
     assert [f.index for f in frames] == list(range(frames[0].index, frames[0].index + len(frames)))
     assert len(frames) > 2 * len(once)
 
