@@ -218,3 +218,23 @@ def test_amass_npz_round_trip_keeps_rotations(tmp_path: Path) -> None:
     local = rot.axis_angle_to_matrix(poses[::2, :66].reshape(-1, 22, 3))
     angle = rot.geodesic_angle(out.local_matrix[:, 1:], local[:, 1:])  # joint 0: Z-up -> Y-up
     assert np.degrees(angle).max() < 1e-4
+
+
+def test_hinge_twist_recovered_from_a_rotated_rig() -> None:
+    """Knees and elbows that bend as hinges: the twist offsets of legs and arms are recovered,
+    so their SMPL rotations match the truth, not only their bone directions."""
+    rng = np.random.default_rng(8)
+    frames = 120
+    aa = rng.normal(size=(frames, 22, 3)) * 0.25
+    for knee in (4, 5):
+        aa[:, knee] = [1.0, 0.0, 0.0] * rng.uniform(0.0, 1.5, size=(frames, 1))
+    for elbow, sign in ((18, -1.0), (19, 1.0)):
+        aa[:, elbow] = [0.0, sign, 0.0] * rng.uniform(0.0, 1.5, size=(frames, 1))
+    g, p = forward_kinematics_np(rot.axis_angle_to_matrix(aa), np.zeros((frames, 3)), BODY.offsets)
+    frames_src = g @ rot.axis_angle_to_matrix(rng.normal(size=(22, 3)))
+    names = [f"rig:{n}" for n in JOINT_NAMES]
+    clip = MocapClip("hinge", names, list(PARENTS), BODY.offsets, p, frames_src, 30.0, "t", "m")
+    g_out, _ = retarget(clip).fk()
+    limbs = [1, 2, 4, 5, 16, 17, 18, 19]
+    err = np.degrees(rot.geodesic_angle(g_out[:, limbs], g[:, limbs]))
+    assert err.max() < 1.5
