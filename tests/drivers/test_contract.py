@@ -18,8 +18,10 @@ import pytest
 
 from drivers.base import ErrorKind, Role
 from tests.drivers.harness import RIG_FACTORIES, Rig, drain_until, eventually, pose, take
+from tests.drivers.replay_rigs import REPLAY_RIGS
 
-RIGS: dict[str, Callable[[], Rig]] = dict(RIG_FACTORIES)
+# Replay: the replay:// source, and recordings played through each fake device (real drivers).
+RIGS: dict[str, Callable[[], Rig]] = {**RIG_FACTORIES, **REPLAY_RIGS}
 
 
 @pytest.fixture(params=sorted(RIGS))
