@@ -76,6 +76,7 @@ class DeviceSource(TrackerSource):
 
     @property
     def validator(self) -> SampleValidator:
+        """Its checks and transform (set `validator.transform` to change the scene transform)."""
         return self._validator
 
     # --- blocking hooks -------------------------------------------------------------------------
@@ -96,6 +97,8 @@ class DeviceSource(TrackerSource):
 
     async def _open(self) -> None:
         """First connection: failure raises (a clear OSError) instead of retrying silently."""
+        if not self._closed:
+            return  # already open
         await asyncio.to_thread(self._locked_connect)
         self._closed = False
         self._status.connected = True
@@ -111,7 +114,7 @@ class DeviceSource(TrackerSource):
                 continue
             try:
                 chunk = await asyncio.to_thread(self._timed_read)
-            except OSError as exc:
+            except (OSError, ValueError) as exc:  # hidapi raises ValueError on a dead handle
                 await self._lost(exc)
                 continue
             if chunk is None:
@@ -126,7 +129,8 @@ class DeviceSource(TrackerSource):
             if self._closed or not self._status.connected:
                 return None
             data = self._read()
-        return None if data is None else (data, time.monotonic_ns())
+            received_ns = time.monotonic_ns()
+        return None if data is None else (data, received_ns)
 
     def _locked_connect(self) -> None:
         with self._io_lock:
@@ -139,7 +143,7 @@ class DeviceSource(TrackerSource):
             except OSError as exc:  # closing a vanished device may fail; it is gone either way
                 log.debug("%s: error while closing: %s", self.info.url, exc)
 
-    async def _lost(self, exc: OSError) -> None:
+    async def _lost(self, exc: Exception) -> None:
         if self._closed:
             return
         self._status.connected = False

@@ -19,7 +19,7 @@ from collections.abc import AsyncIterator, Sequence
 from drivers.base import ErrorKind, Role, SourceInfo, TrackerSample, TrackerSource
 from drivers.device import SourceOptions, make_validator
 from drivers.protocol import PosePayload
-from drivers.validate import ValidatorConfig
+from drivers.validate import SampleValidator
 
 DEFAULT_MAX_QUEUE = 1024
 
@@ -53,8 +53,9 @@ class IngestSource(TrackerSource):
         self._was_connected = False
 
     @property
-    def checks(self) -> ValidatorConfig:
-        return self._validator.config
+    def validator(self) -> SampleValidator:
+        """Its checks and transform (set `validator.transform` to change the scene transform)."""
+        return self._validator
 
     async def _open(self) -> None:
         self._loop = asyncio.get_running_loop()

@@ -194,3 +194,18 @@ def test_shipped_descriptor_matches_the_protocol() -> None:
         ("feature", 2): CONFIG_STRUCT.size - 1,
         ("output", 3): HAPTIC_STRUCT.size - 1,
     }
+
+
+def test_open_twice_keeps_one_handle_and_reopen_after_close_works() -> None:
+    async def main() -> None:
+        dev, _, src = make()
+        await src.open()
+        await src.open()
+        assert dev.opens == 1
+        await src.close()
+        await src.open()
+        dev.push_payload(pack_pose(pose(1, 1)))
+        assert (await take(src, 1))[0].seq == 1 and dev.opens == 2
+        await src.close()
+
+    asyncio.run(main())

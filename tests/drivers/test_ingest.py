@@ -8,6 +8,7 @@ import threading
 
 from drivers.base import ErrorKind, Role
 from drivers.ingest import IngestSource
+from drivers.transforms import RigidTransform
 from tests.drivers.harness import take
 
 UP = (0.0, 0.0, 0.0, 1.0)
@@ -87,5 +88,20 @@ def test_app_disconnect_and_reconnect_are_reported() -> None:
         assert src.status.connected and src.status.reconnects == 1
         await src.close()
         assert not src.status.connected
+
+    asyncio.run(main())
+
+
+def test_scene_transform_can_be_set_while_running() -> None:
+    async def main() -> None:
+        src = IngestSource(options=None)
+        await src.open()
+        src.push("head", (0.0, 1.6, 0.0), UP, t_device_us=1, seq=1)
+        floor_down = RigidTransform(translation=(0.0, -0.9, 0.0))
+        src.validator.transform = src.validator.transform.with_scene(floor_down)
+        src.push("head", (0.0, 1.6, 0.0), UP, t_device_us=2, seq=2)
+        a, b = await take(src, 2)
+        assert a.position[1] == 1.6 and abs(b.position[1] - 0.7) < 1e-12
+        await src.close()
 
     asyncio.run(main())
