@@ -286,8 +286,8 @@ def crop_scene(
         origin = np.array([heads[0, 0], 0.0, heads[0, 2]], dtype=np.float32)
     picks = heads[sorted({*range(0, len(heads), max(1, every)), len(heads) - 1})]
     # One pass for the union's bounding box, then the exact boxes on that subset only.
-    lo = picks.min(axis=0) - [half_width, below, half_width]
-    hi = picks.max(axis=0) + [half_width, above, half_width]
+    lo = picks.min(axis=0) - np.array([half_width, below, half_width])
+    hi = picks.max(axis=0) + np.array([half_width, above, half_width])
     cand = np.flatnonzero(((pts >= lo) & (pts <= hi)).all(axis=1))
     inside = np.zeros(len(cand), dtype=bool)
     for head in picks:

@@ -1,0 +1,94 @@
+"""`s2stream train`: train the model's parts (or the baseline) on mocap files.
+
+s2stream train all --data ../shared/data/mocap --config realtime --out runs/rt --steps 2000
+s2stream train denoiser --data clips/ --out runs/rt --resume
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+PARTS = ("prior", "pae", "denoiser", "baseline", "all")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train the S²Fusion parts or the baseline on mocap files",
+        description="Train one part of the model (pae, prior, denoiser), the regression "
+        "baseline, or all of them in order (pae → prior → denoiser → baseline). Mocap is read and "
+        "retargeted once into a cache; windows get random world yaw/height and synthesized "
+        "scenes. Checkpoints, optimizer state and a loss history (history.jsonl) go to --out; "
+        "--resume continues from them.",
+    )
+    p.add_argument("part", choices=PARTS, help="what to train")
+    p.add_argument(
+        "--data", type=Path, nargs="+", required=True, help="mocap files or folders (recursive)"
+    )
+    p.add_argument("--asf", type=Path, default=None, help="ASF skeleton for .amc files")
+    p.add_argument(
+        "--config",
+        default="realtime",
+        help="model configuration: realtime, paper or tiny (default: %(default)s)",
+    )
+    p.add_argument("--out", type=Path, required=True, help="output folder (checkpoints, history)")
+    p.add_argument("--steps", type=int, default=None, help="steps per part (default: the config's)")
+    p.add_argument("--batch-size", type=int, default=None, help="default: the config's")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    p.add_argument("--seed", type=int, default=0, help="seed for data, split and init")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="default: cpu")
+    p.add_argument(
+        "--val-fraction",
+        type=float,
+        default=0.1,
+        help="share of clips held out for validation, split by clip (default: %(default)s)",
+    )
+    p.add_argument(
+        "--stride", type=int, default=10, help="frames between training windows (default: 10)"
+    )
+    p.add_argument("--cache", type=Path, default=None, help="cache folder (default: OUT/cache)")
+    p.add_argument("--workers", type=int, default=1, help="processes reading mocap (default: 1)")
+    p.add_argument("--log-every", type=int, default=20, help="steps between progress lines")
+    p.add_argument("--val-every", type=int, default=200, help="steps between validations")
+    p.add_argument("--ckpt-every", type=int, default=500, help="steps between checkpoints")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from model.config import get_config
+    from model.dataset import WindowDataset, build_cache
+    from model.train import LoopSettings, train
+
+    for name in ("steps", "batch_size", "workers", "stride", "log_every", "val_every"):
+        value = getattr(args, name)
+        if value is not None and value <= 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
+    cfg = get_config(args.config)
+    torch.manual_seed(args.seed)
+    cache = build_cache(
+        args.data, args.cache or args.out / "cache", asf=args.asf, workers=args.workers
+    )
+    data = WindowDataset(
+        cache, cfg, val_fraction=args.val_fraction, seed=args.seed, stride=args.stride
+    )
+    loop = LoopSettings(
+        log_every=args.log_every, val_every=args.val_every, ckpt_every=args.ckpt_every
+    )
+    result = train(
+        args.part,
+        data,
+        cfg,
+        args.out,
+        resume=args.resume,
+        seed=args.seed,
+        device=args.device,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        loop=loop,
+    )
+    for kind, path in result.checkpoints.items():
+        print(f"{kind}: {path}")
+    return 0

@@ -1,0 +1,112 @@
+"""`evaluate`: metrics JSON layout, predictions npz, modes, world offset, scene files, errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from model.baseline import Baseline
+from model.checkpoint import save_checkpoint
+from model.config import get_config
+from model.data.readers import read_mocap
+from model.data.retarget import retarget
+from model.evaluate import evaluate, evaluate_file, format_table, write_outputs
+from model.s2fusion import S2Fusion
+from model.scene import load_scene
+from service.cli import evaluate as cli_evaluate
+from service.cli import main
+
+ASSETS = Path(__file__).resolve().parents[2] / "assets"
+CLIP = ASSETS / "cmu" / "02_01.amc.gz"
+
+
+@pytest.fixture(scope="module")
+def model() -> S2Fusion:
+    torch.manual_seed(0)
+    return S2Fusion(get_config("tiny")).eval()
+
+
+@pytest.fixture(scope="module")
+def checkpoint(model: S2Fusion, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("ckpt") / "s2fusion.pt"
+    save_checkpoint(path, model)
+    return path
+
+
+def test_ground_truth_is_the_retargeted_clip(model: S2Fusion) -> None:
+    res = evaluate_file(model, CLIP)
+    _, joints = retarget(read_mocap(CLIP)).fk()
+    assert np.allclose(res.gt_joints, joints, atol=1e-5)
+    assert res.pred_joints.shape == res.gt_joints.shape == (len(joints), 22, 3)
+    # The sampler places the root by the tracked head: predicted and true heads coincide.
+    assert np.allclose(res.pred_joints[:, 15], res.gt_joints[:, 15], atol=1e-4)
+    assert res.metrics["gt_penetration_pct"] == 0.0  # the synthesized scene is clear of the body
+
+
+def test_world_offset_moves_motion_and_scene(model: S2Fusion) -> None:
+    base = evaluate_file(model, CLIP, seed=3, mode="offline")
+    up = evaluate_file(model, CLIP, seed=3, mode="offline", world_offset=0.3)
+    assert np.allclose(up.gt_joints[..., 1], base.gt_joints[..., 1] + 0.3, atol=1e-5)
+    assert np.allclose(up.gt_joints[..., [0, 2]], base.gt_joints[..., [0, 2]], atol=1e-6)
+    assert up.metrics["gt_penetration_pct"] == 0.0  # the floor rose with the body
+    assert up.metrics["gt_fs_mm"] == pytest.approx(base.metrics["gt_fs_mm"], rel=1e-4)
+
+
+def test_modes_and_report_layout(model: S2Fusion, tmp_path: Path) -> None:
+    report, results = evaluate(model, [CLIP, CLIP.parent], mode="offline", log=lambda m: None)
+    assert len(results) == 1  # the folder holds the same file once: no duplicates
+    overall, per_file = report["overall"], report["per_file"]
+    assert isinstance(overall, dict) and isinstance(per_file, dict)
+    assert set(per_file) == {"02_01.amc.gz"}
+    assert all(k.endswith(("_deg", "_mm", "_mm_s", "_m_s3", "_pct")) for k in overall)
+    assert "mpjpe_mm" in format_table(report) and "overall" in format_table(report)
+    out, preds = tmp_path / "m.json", tmp_path / "p.npz"
+    write_outputs(report, results, out, preds)
+    assert json.loads(out.read_text())["settings"]["mode"] == "offline"
+    with np.load(preds) as z:
+        assert set(z.files) == {
+            "pred_joints", "gt_joints", "pred_rot6d", "gt_rot6d", "file_id", "file_names", "fps",
+        }  # fmt: skip
+        assert z["file_id"].shape == (len(results[0].gt_joints),)
+    with pytest.raises(ValueError, match="unknown mode"):
+        evaluate(model, [CLIP], mode="batch")  # type: ignore[arg-type]
+
+
+def test_scene_file_and_baseline(tmp_path: Path) -> None:
+    room = load_scene(ASSETS / "habitat" / "simple_room.glb", up_axis="z", n_points=20_000)
+    torch.manual_seed(0)
+    base = Baseline(get_config("tiny")).eval()
+    res = evaluate_file(base, CLIP, scene=room)
+    assert np.isfinite(res.metrics["mpjpe_mm"]) and "penetration_pct" in res.metrics
+
+
+def test_cli_end_to_end(
+    checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out, preds = tmp_path / "metrics.json", tmp_path / "preds.npz"
+    argv = ["evaluate", "--data", str(CLIP), "--checkpoint", str(checkpoint), "--out", str(out)]
+    extra = ["--save-predictions", str(preds), "--world-offset", "0.3", "--mode", "offline"]
+    assert main([*argv, *extra]) == 0
+    assert "overall" in capsys.readouterr().out
+    report = json.loads(out.read_text())
+    assert report["settings"]["world_offset_m"] == 0.3
+    assert report["checkpoint"] == str(checkpoint)
+    with np.load(preds) as z:
+        assert z["pred_rot6d"].shape[1:] == (22, 6)
+
+
+def test_cli_errors(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(cli_evaluate, "DEFAULT_CHECKPOINT", tmp_path / "none.pt")
+    assert main(["evaluate", "--data", str(CLIP), "--out", str(tmp_path / "m.json")]) == 2
+    assert "no shipped checkpoint" in capsys.readouterr().err
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"junk")
+    argv = ["evaluate", "--data", str(CLIP), "--checkpoint", str(bad), "--out", str(tmp_path / "m")]
+    assert main(argv) == 2
+    assert "bad.pt" in capsys.readouterr().err

@@ -1,0 +1,120 @@
+"""The training loop (tiny config): checkpoints, history, validation, exact resume; and the
+end-to-end smoke test of `s2stream train` + `s2stream evaluate` on the bundled CMU walk."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from model.checkpoint import load_checkpoint
+from model.config import get_config
+from model.dataset import MotionCache, WindowDataset, build_cache
+from model.train import LoopSettings, parts_of, train
+from service.cli import main
+
+CMU = Path(__file__).resolve().parents[2] / "assets" / "cmu"
+QUIET = LoopSettings(log_every=1, val_every=2, val_batches=1, ckpt_every=2, warmup=1)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> WindowDataset:
+    d = tmp_path_factory.mktemp("mocap")
+    shutil.copy(CMU / "02.asf", d / "02.asf")
+    for i in (1, 2):
+        shutil.copy(CMU / "02_01.amc.gz", d / f"02_0{i}.amc.gz")
+    cache: MotionCache = build_cache([d], tmp_path_factory.mktemp("cache"), log=lambda m: None)
+    return WindowDataset(cache, get_config("tiny"), val_fraction=0.5, seed=0, stride=4)
+
+
+def _history(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "history.jsonl").read_text().splitlines()]
+
+
+def test_train_pae_writes_checkpoint_history_and_validation(
+    data: WindowDataset, tmp_path: Path
+) -> None:
+    logs: list[str] = []
+    res = train("pae", data, get_config("tiny"), tmp_path, steps=3, loop=QUIET, log=logs.append)
+    assert res.steps == {"pae": 3}
+    model, meta = load_checkpoint(tmp_path / "s2fusion.pt")
+    assert meta["meta"]["done"] == ["pae"] and meta["data"]["val_windows"] > 0
+    rows = _history(tmp_path)
+    assert [r["step"] for r in rows if r["split"] == "train"] == [1, 2, 3]
+    assert [r["step"] for r in rows if r["split"] == "val"] == [2, 3]
+    assert all(np.isfinite(r["loss"]) for r in rows)
+    assert any("steps/s" in m and "ETA" in m for m in logs)
+    # Feature standardisation was set from the data (not left at 0/1).
+    assert not torch.allclose(model.feat_std, torch.ones_like(model.feat_std))
+    with pytest.raises(ValueError, match="exists: pass resume"):
+        train("pae", data, get_config("tiny"), tmp_path, steps=3, loop=QUIET, log=logs.append)
+
+
+def test_resume_continues_exactly(data: WindowDataset, tmp_path: Path) -> None:
+    cfg = get_config("tiny")
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    train("prior", data, cfg, straight, steps=4, loop=QUIET, log=lambda m: None)
+    train("prior", data, cfg, split, steps=2, loop=QUIET, log=lambda m: None)
+    logs: list[str] = []
+    train("prior", data, cfg, split, steps=4, resume=True, loop=QUIET, log=logs.append)
+    assert any("resuming at step 2/4" in m for m in logs)
+    a, _ = load_checkpoint(straight / "s2fusion.pt")
+    b, _ = load_checkpoint(split / "s2fusion.pt")
+    for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
+        assert torch.allclose(pa, pb, atol=1e-6), name
+    # Already trained to 4 steps: asking again for 4 skips.
+    logs.clear()
+    train("prior", data, cfg, split, steps=4, resume=True, loop=QUIET, log=logs.append)
+    assert any("already trained" in m for m in logs)
+
+
+def test_parts_of() -> None:
+    assert parts_of("all") == ("pae", "prior", "denoiser", "baseline")
+    assert parts_of("denoiser") == ("denoiser",)
+    with pytest.raises(ValueError, match="unknown part"):
+        parts_of("vae")  # type: ignore[arg-type]
+
+
+def test_cli_rejects_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["train", "pae", "--data", str(CMU), "--config", "tiny", "--out", str(tmp_path)]
+    assert main([*argv, "--steps", "0"]) == 2
+    assert "--steps must be positive" in capsys.readouterr().err
+    assert main([*argv, "--config", "huge"]) == 2
+    assert "unknown config" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_smoke_train_every_part_then_evaluate(tmp_path: Path) -> None:
+    """s2stream train all (tiny, 2 steps per part) on the bundled walk, then evaluate it."""
+    out = tmp_path / "run"
+    clip, asf = CMU / "02_01.amc.gz", CMU / "02.asf"
+    train_args = ["train", "all", "--data", str(clip), "--asf", str(asf), "--config", "tiny"]
+    assert main([*train_args, "--out", str(out), "--steps", "2", "--val-fraction", "0"]) == 0
+    for kind in ("s2fusion", "baseline"):
+        _, meta = load_checkpoint(out / f"{kind}.pt")
+        assert meta["config"]["name"] == "tiny"
+    _, meta = load_checkpoint(out / "s2fusion.pt")
+    assert meta["meta"]["done"] == ["pae", "prior", "denoiser"]
+    parts = {r["part"] for r in _history(out)}
+    assert parts == {"pae", "prior", "denoiser", "baseline"}
+
+    metrics, preds = tmp_path / "metrics.json", tmp_path / "preds.npz"
+    eval_args = ["evaluate", "--data", str(clip), "--asf", str(asf), "--out", str(metrics)]
+    ckpt = ["--checkpoint", str(out / "s2fusion.pt"), "--save-predictions", str(preds)]
+    assert main([*eval_args, *ckpt]) == 0
+    report = json.loads(metrics.read_text())
+    for key in ("mpjre_deg", "mpjpe_mm", "mpjve_mm_s", "jitter_m_s3", "fs_mm", "hand_pe_mm",
+                "upper_pe_mm", "lower_pe_mm", "penetration_pct", "seam_jump_mm"):  # fmt: skip
+        assert np.isfinite(report["overall"][key]), key
+        assert np.isfinite(report["per_file"]["02_01.amc.gz"][key]), key
+    with np.load(preds) as z:
+        t = len(z["file_id"])
+        assert 80 <= t <= 90
+        assert z["pred_joints"].shape == z["gt_joints"].shape == (t, 22, 3)
+        assert z["pred_rot6d"].shape == z["gt_rot6d"].shape == (t, 22, 6)
+        assert z["file_names"].tolist() == ["02_01.amc.gz"] and float(z["fps"]) == 30.0
+        assert np.isfinite(z["pred_joints"]).all()
