@@ -256,12 +256,13 @@ def _stamp(t_ns: int) -> dict[str, int]:
     return {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
 
 
+# Foxglove channels are for display: 6 decimals (µm, 1e-6 of a unit quaternion) halve their size.
 def _vec(v: np.ndarray) -> dict[str, float]:
-    return dict(zip("xyz", _floats(v), strict=True))
+    return {k: round(x, 6) for k, x in zip("xyz", _floats(v), strict=True)}
 
 
 def _quat(q: np.ndarray) -> dict[str, float]:
-    return dict(zip("xyzw", _floats(q), strict=True))
+    return {k: round(x, 6) for k, x in zip("xyzw", _floats(q), strict=True)}
 
 
 def trackers_to_foxglove(f: AssembledFrame) -> dict[str, Any]:
