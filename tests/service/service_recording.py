@@ -1,0 +1,72 @@
+"""Test recordings: the bundled CMU walk as a 90 Hz tracker recording with its ground truth.
+
+Made here with the project's own readers and recorder (what `s2stream data to-recording` does),
+so the service tests do not depend on a shipped file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from drivers.assembler import slerp
+from drivers.base import TRACKED_ROLES, TrackerSample
+from model.data.readers import read_mocap
+from model.data.retarget import retarget
+from model.skeleton import load_body
+from replay import schemas as sc
+from replay.recorder import Recorder
+
+ASSETS = Path(__file__).resolve().parents[2] / "assets"
+T0_NS = 10_000_000_000
+DEVICE_T0_US = 5_000_000
+
+
+def make_walk_recording(path: Path, rate_hz: float = 90.0) -> Path:
+    clip = retarget(read_mocap(ASSETS / "cmu" / "02_01.amc.gz", asf=ASSETS / "cmu" / "02.asf"))
+    pos, quat = clip.tracker_poses()
+    g_rot, joints = clip.fk()
+    n = clip.num_frames
+    duration_s = (n - 1) / clip.fps
+    meta = sc.SessionMeta(software_version="test", source_url="mocap:cmu/02_01", calibration=None)
+    with Recorder(path, meta, skeleton_offsets=load_body("neutral").offsets) as rec:
+        for k in range(int(duration_s * rate_hz) + 1):
+            t = k / rate_hz
+            x = t * clip.fps
+            i = min(int(x), n - 2)
+            a = x - i
+            for role_i, role in enumerate(TRACKED_ROLES):
+                p = (1 - a) * pos[i, role_i] + a * pos[i + 1, role_i]
+                q = slerp(quat[i, role_i], quat[i + 1, role_i], a)
+                rec.write_sample(
+                    TrackerSample(
+                        role=role,
+                        t_host_ns=T0_NS + int(t * 1e9) + role_i * 1000,
+                        position=p,
+                        orientation=q,
+                        t_device_us=DEVICE_T0_US + int(t * 1e6),
+                        seq=k % 256,
+                        device_id="walk",
+                    )
+                )
+        for i in range(n):
+            rec.write_ground_truth(
+                sc.PoseRecord(
+                    seq=i,
+                    t_capture_ns=T0_NS + int(i / clip.fps * 1e9),
+                    t_publish_ns=T0_NS + int(i / clip.fps * 1e9),
+                    root_translation=clip.root_translation[i],
+                    rotations=clip.local_quat[i],
+                    joints=joints[i],
+                )
+            )
+    del g_rot
+    return path
+
+
+def ground_truth_joints(path: Path) -> np.ndarray:
+    from replay.reader import read_recording
+
+    rec = read_recording(path)
+    return np.stack([p.joints for p in rec.ground_truth if p.joints is not None])
