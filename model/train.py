@@ -11,10 +11,13 @@ randomness from (seed, part, step), so a resumed run continues the same sequence
 
 from __future__ import annotations
 
+import itertools
 import json
 import sys
 import time
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -58,6 +61,7 @@ class LoopSettings:
     val_batches: int = 4
     ckpt_every: int = 500
     warmup: int = 100
+    data_threads: int = 0  # >0: build the next batches in background threads (GPU training)
 
 
 def parts_of(part: PartArg) -> tuple[Part, ...]:
@@ -207,8 +211,8 @@ def _train_part(
     warm = max(1, loop.warmup)  # independent of total, so a resumed run keeps the same schedule
     t0, last = time.monotonic(), start
     step = start
-    for step in range(start + 1, total + 1):
-        batch = data.sample("train", bs, np.random.default_rng((seed, pid, step)), scene=scene)
+    batches = _batches(data, bs, seed, pid, scene, range(start + 1, total + 1), loop.data_threads)
+    for step, batch in zip(range(start + 1, total + 1), batches, strict=True):
         torch.manual_seed(seed * 10_000_019 + pid * 1_000_003 + step)
         model.train()
         for g in opt.param_groups:
@@ -227,7 +231,7 @@ def _train_part(
                 f"[{part}] step {step}/{total} loss {result.last_loss[part]:.4g} ({terms}) "
                 f"{rate:.2f} steps/s ETA {_hms(eta)}"
             )
-            _append(history, part, step, "train", float(loss), logs)
+            _append(history, part, step, "train", result.last_loss[part], logs)
         if val and (step % loop.val_every == 0 or step == total):
             v = _validate(model, part, val, dev, seed)
             result.last_val[part] = v
@@ -243,6 +247,37 @@ def _train_part(
     _save(model, state, data, out)
     result.steps[part] = step
     log(f"[{part}] done: {step} steps; checkpoint {out / (model.kind + '.pt')}")
+
+
+def _batches(
+    data: WindowDataset,
+    bs: int,
+    seed: int,
+    pid: int,
+    scene: bool,
+    steps: range,
+    threads: int,
+) -> Iterator[Batch]:
+    """The training batch of each step, from its own (seed, part, step) generator, so the
+    sequence is the same inline or prefetched by `threads` background threads."""
+
+    def make(step: int) -> Batch:
+        return data.sample("train", bs, np.random.default_rng((seed, pid, step)), scene=scene)
+
+    if threads <= 0:
+        yield from (make(s) for s in steps)
+        return
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        ahead: deque[Future[Batch]] = deque()
+        it = iter(steps)
+        for s in itertools.islice(it, 2 * threads):
+            ahead.append(pool.submit(make, s))
+        while ahead:
+            batch = ahead.popleft().result()
+            nxt = next(it, None)
+            if nxt is not None:
+                ahead.append(pool.submit(make, nxt))
+            yield batch
 
 
 def _val_batches(

@@ -49,6 +49,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--cache", type=Path, default=None, help="cache folder (default: OUT/cache)")
     p.add_argument("--workers", type=int, default=1, help="processes reading mocap (default: 1)")
+    p.add_argument(
+        "--data-threads",
+        type=int,
+        default=0,
+        help="threads building batches ahead of the step (default: 0, inline; try 4 on a GPU)",
+    )
+    p.add_argument(
+        "--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)"
+    )
     p.add_argument("--log-every", type=int, default=20, help="steps between progress lines")
     p.add_argument("--val-every", type=int, default=200, help="steps between validations")
     p.add_argument("--ckpt-every", type=int, default=500, help="steps between checkpoints")
@@ -62,12 +71,13 @@ def run(args: argparse.Namespace) -> int:
     from model.dataset import WindowDataset, build_cache
     from model.train import LoopSettings, train
 
-    for name in ("steps", "batch_size", "workers", "stride", "log_every", "val_every"):
+    for name in ("steps", "batch_size", "workers", "stride", "log_every", "val_every", "threads"):
         value = getattr(args, name)
         if value is not None and value <= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
     cfg = get_config(args.config)
-    torch.manual_seed(args.seed)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     cache = build_cache(
         args.data, args.cache or args.out / "cache", asf=args.asf, workers=args.workers
     )
@@ -75,7 +85,10 @@ def run(args: argparse.Namespace) -> int:
         cache, cfg, val_fraction=args.val_fraction, seed=args.seed, stride=args.stride
     )
     loop = LoopSettings(
-        log_every=args.log_every, val_every=args.val_every, ckpt_every=args.ckpt_every
+        log_every=args.log_every,
+        val_every=args.val_every,
+        ckpt_every=args.ckpt_every,
+        data_threads=max(0, args.data_threads),
     )
     result = train(
         args.part,

@@ -57,7 +57,9 @@ def test_train_pae_writes_checkpoint_history_and_validation(
 def test_resume_continues_exactly(data: WindowDataset, tmp_path: Path) -> None:
     cfg = get_config("tiny")
     straight, split = tmp_path / "straight", tmp_path / "split"
-    train("prior", data, cfg, straight, steps=4, loop=QUIET, log=lambda m: None)
+    # The straight run prefetches its batches in threads; the split one builds them inline.
+    threaded = LoopSettings(log_every=1, val_every=2, val_batches=1, warmup=1, data_threads=2)
+    train("prior", data, cfg, straight, steps=4, loop=threaded, log=lambda m: None)
     train("prior", data, cfg, split, steps=2, loop=QUIET, log=lambda m: None)
     logs: list[str] = []
     train("prior", data, cfg, split, steps=4, resume=True, loop=QUIET, log=logs.append)
