@@ -153,3 +153,26 @@ def test_world_offset_moves_floor_and_body_together(cache: MotionCache) -> None:
         gaps.append(foot - floor)
     assert np.ptp(heights) > 0.2  # the world moved vertically from window to window...
     assert np.abs(gaps).max() < 0.02  # ...and the floor moved with the body
+
+
+def test_real_bandai_clips_are_labelled_and_split_by_stratum(
+    shared_data: Path, tmp_path: Path
+) -> None:
+    bvh = shared_data / "mocap" / "bandai-namco-1" / "bvh"
+    styles = ("angry", "happy", "normal")
+    files = [bvh / f"dataset-1_{c}_{s}_001.bvh.gz" for c in ("bow", "walk") for s in styles]
+    files = [f for f in files if f.is_file()]
+    assert len(files) >= 4
+    cache = build_cache(files, tmp_path, log=lambda m: None)
+    assert cache.num_clips == len(files) and not cache.skipped
+    assert all("/content=" in s and "/style=" in s for s in cache.strata)
+    assert len(set(cache.strata)) == len(files)  # each (content, style) pair is its own stratum
+    ds = WindowDataset(cache, get_config("realtime"), val_fraction=0.34, seed=0)
+    assert 1 <= ds.val_mask.sum() <= len(files) - 1
+    b = ds.sample("train", 4, np.random.default_rng(0))
+    assert torch.isfinite(b.features).all() and torch.isfinite(b.motion).all()
+    # Professional mocap on a flat floor: the synthesized floor sits under the feet.
+    assert b.scene_points is not None
+    for i in range(4):
+        gap = contact_height(b.joints[i].numpy()) - float(np.percentile(b.scene_points[i, :, 1], 5))
+        assert abs(gap) < 0.02
