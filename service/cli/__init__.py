@@ -10,7 +10,15 @@ import sys
 from service import __version__
 
 # Command modules under service/cli/; each adds its sub-commands. Listed here so `--help` shows all.
-COMMAND_MODULES: tuple[str, ...] = ("demo", "serve", "data", "train", "evaluate", "devices")
+COMMAND_MODULES: tuple[str, ...] = (
+    "demo",
+    "serve",
+    "data",
+    "train",
+    "evaluate",
+    "devices",
+    "record",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -11,6 +11,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from service.cli.record import register_data_commands
+
 UNITS = ("m", "cm", "mm", "in")
 
 
@@ -68,6 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="TOML/JSON file of extra joint-name synonyms: {smpl_joint: [source names]}",
     )
     conv.set_defaults(func=run_convert)
+    register_data_commands(cmds)  # data to-recording (service/cli/record.py)
 
 
 def _source_args(p: argparse.ArgumentParser) -> None:

@@ -1,0 +1,278 @@
+"""`s2stream record`, `s2stream replay` and `s2stream data to-recording`.
+
+s2stream record hid://1209:0007 --out session.mcap --duration 30
+s2stream replay session.mcap --as serial --speed 1 --loop      # prints the pty to open
+s2stream replay session.mcap --as hid                          # plays into the real driver
+s2stream data to-recording 02_01.amc.gz --asf 02.asf --out walk.mcap --rate 90 --noise 0.002
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from service import __version__
+
+if TYPE_CHECKING:
+    from drivers.base import TrackerSource
+    from replay.recorder import Recorder
+    from replay.source import ReplaySource
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    rec = sub.add_parser(
+        "record",
+        help="record a tracker source to an MCAP file",
+        description="Read a tracker source (hid://, serial://, usb://, replay://), assemble its "
+        "samples onto the 30 Hz grid and record raw samples, assembler ticks and frames to MCAP "
+        "(readable in Foxglove Studio). Stops after --duration, on Ctrl-C or SIGTERM.",
+    )
+    rec.add_argument("url", metavar="URL", help="source URL, e.g. hid://1209:0007")
+    rec.add_argument("--out", type=Path, required=True, help="output recording (.mcap)")
+    rec.add_argument("--duration", type=_positive, default=None, help="seconds to record")
+    rec.set_defaults(func=run_record)
+
+    rep = sub.add_parser(
+        "replay",
+        help="play a recording through a fake HID, serial or USB device",
+        description="Play a recording's raw samples into a fake device at --speed. For serial, "
+        "a pty is created and its path printed: open it with serial://PATH?protocol=…. For hid "
+        "and usb the fake device lives in this process, so the real driver reads it here and a "
+        "summary is printed.",
+    )
+    rep.add_argument("file", type=Path, metavar="FILE", help="recording (.mcap)")
+    rep.add_argument("--as", dest="kind", choices=("hid", "serial", "usb"), required=True)
+    rep.add_argument("--speed", type=_non_negative, default=1.0, help="0 = as fast as possible")
+    rep.add_argument("--loop", action="store_true", help="repeat until interrupted")
+    rep.add_argument("--protocol", choices=("cobs", "text"), default="cobs", help="serial only")
+    rep.add_argument("--seed", type=int, default=0, help="seed for --jitter/--drop")
+    rep.add_argument("--jitter", type=_non_negative, default=0.0, help="pacing jitter, ms")
+    rep.add_argument("--drop", type=_non_negative, default=0.0, help="drop probability")
+    rep.add_argument("--duration", type=_positive, default=None, help="stop after seconds")
+    rep.set_defaults(func=run_replay)
+
+
+def register_data_commands(cmds: argparse._SubParsersAction) -> None:
+    """`s2stream data to-recording` (added to the `data` group by service/cli/data.py)."""
+    p = cmds.add_parser(
+        "to-recording",
+        help="make a tracker recording (.mcap) from a mocap file",
+        description="Retarget a mocap file onto SMPL-22 and write what head and wrist trackers "
+        "would have sent: device-rate samples with optional noise, receive jitter and "
+        "dropouts (seeded), the assembled frames, and the ground-truth SMPL motion.",
+    )
+    p.add_argument("file", type=Path, metavar="FILE", help="mocap file: .bvh[.gz], .amc[.gz], .npz")
+    p.add_argument("--asf", type=Path, default=None, help="ASF skeleton of an .amc file")
+    p.add_argument("--out", type=Path, required=True, help="output recording (.mcap)")
+    p.add_argument("--rate", type=_positive, default=90.0, help="device rate, Hz (default 90)")
+    p.add_argument("--noise", type=_non_negative, default=0.0, help="position noise σ, metres")
+    p.add_argument("--rot-noise", type=_non_negative, default=0.0, help="rotation noise σ, deg")
+    p.add_argument("--jitter", type=_non_negative, default=0.0, help="receive jitter, ms")
+    p.add_argument("--latency", type=_non_negative, default=2.0, help="transport latency, ms")
+    p.add_argument("--dropouts", type=_non_negative, default=0.0, help="sample loss probability")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=run_to_recording)
+
+
+def _positive(text: str) -> float:
+    value = _non_negative(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError("must be > 0")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be ≥ 0, got {text}")
+    return value
+
+
+# --- record -------------------------------------------------------------------------------------
+
+
+def run_record(args: argparse.Namespace) -> int:
+    from drivers.registry import open_source
+    from replay import source as replay_source
+    from replay.recorder import Recorder
+    from replay.schemas import SessionMeta
+
+    src = open_source(args.url)
+    meta = SessionMeta(software_version=__version__, source_url=args.url)
+    with Recorder(args.out, meta) as recorder:
+        summary = asyncio.run(_record(src, recorder, args.duration, replay_source.ReplaySource))
+    summary["recording"] = recorder.status.as_dict()
+    print(json.dumps(summary))
+    return 0 if recorder.status.error is None else 1
+
+
+async def _record(
+    src: TrackerSource, recorder: Recorder, duration: float | None, replay_cls: type[ReplaySource]
+) -> dict[str, Any]:
+    from drivers.assembler import FrameAssembler
+    from drivers.pump import pump
+
+    asm = FrameAssembler()
+    # A recorded-clock replay carries its own ticks; live sources get ticks from the wall clock.
+    recorded = src if isinstance(src, replay_cls) and src.clock == "recorded" else None
+    async with src:
+        inputs = recorded.inputs() if recorded is not None else src
+        task = asyncio.ensure_future(
+            pump(
+                inputs,
+                asm,
+                lambda f: None,
+                recorder=recorder,
+                tick_s=None if recorded is not None else 0.02,
+            )
+        )
+        await _until(task, duration)
+    return {
+        "source": src.status.as_dict(),
+        "frames": asm.stats.frames,
+        "invalid_frames": asm.stats.invalid_frames,
+    }
+
+
+async def _until(task: asyncio.Future, duration: float | None) -> None:
+    """Wait for `task`; cancel it after `duration` seconds or on SIGINT/SIGTERM."""
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop.set)
+    waiter = asyncio.ensure_future(stop.wait())
+    done, _ = await asyncio.wait(
+        {task, waiter}, timeout=duration, return_when=asyncio.FIRST_COMPLETED
+    )
+    waiter.cancel()
+    if task not in done:
+        task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
+
+
+# --- replay -------------------------------------------------------------------------------------
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from replay.player import PlayerOptions
+
+    if not args.file.is_file():
+        raise FileNotFoundError(f"recording {args.file} does not exist")
+    if args.drop >= 1:
+        raise ValueError(f"--drop must be < 1, got {args.drop}")
+    opts = PlayerOptions(
+        speed=args.speed, loop=args.loop, seed=args.seed, jitter_ms=args.jitter, drop=args.drop
+    )
+    if args.kind == "serial":
+        return _replay_serial(args, opts)
+    summary = asyncio.run(_replay_in_process(args, opts))
+    print(json.dumps(summary))
+    return 0
+
+
+def _replay_serial(args: argparse.Namespace, opts: Any) -> int:
+    from replay.fake_serial import PtyPair
+    from replay.player import Player, SerialSink
+
+    with PtyPair() as pair:
+        print(f"serial://{pair.path}?protocol={args.protocol}", flush=True)
+        player = Player(args.file, SerialSink(pair, args.protocol), opts).start()
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        try:
+            while not player.join(0.2):
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+        except KeyboardInterrupt:
+            pass
+        player.stop()
+        player.join(2)
+    print(
+        json.dumps({"sent": player.sent, "dropped": player.dropped, "passes": player.passes}),
+        file=sys.stderr,
+    )
+    return 0
+
+
+async def _replay_in_process(args: argparse.Namespace, opts: Any) -> dict:
+    from drivers.assembler import FrameAssembler
+    from drivers.pump import pump
+    from drivers.registry import open_source
+    from replay.fake_hid import FakeHidApi, FakeHidDevice
+    from replay.fake_usb import FakeUsbBackend, FakeUsbDevice
+    from replay.player import HidSink, Player, Sink, UsbSink
+
+    vid, pid = 0x1209, 0x0001  # pid.codes test ids: no profile, identity transform
+    sink: Sink
+    if args.kind == "hid":
+        hid_dev = FakeHidDevice(vid, pid, serial="REPLAY")
+        src = open_source(f"hid://{vid:04x}:{pid:04x}", hid_module=FakeHidApi([hid_dev]))
+        sink = HidSink(hid_dev)
+    else:
+        usb_dev = FakeUsbDevice(vid, pid, serial="REPLAY")
+        src = open_source(f"usb://{vid:04x}:{pid:04x}", usb_backend=FakeUsbBackend([usb_dev]))
+        sink = UsbSink(usb_dev)
+    asm = FrameAssembler()
+    player = Player(args.file, sink, opts)
+    async with src:
+        player.start()
+        task = asyncio.ensure_future(pump(src, asm, lambda f: None, tick_s=0.02))
+        await _until(asyncio.ensure_future(_played_and_drained(player, src)), args.duration)
+        player.stop()
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+    return {
+        "sent": player.sent,
+        "dropped": player.dropped,
+        "passes": player.passes,
+        "source": src.status.as_dict(),
+        "frames": asm.stats.frames,
+        "invalid_frames": asm.stats.invalid_frames,
+    }
+
+
+async def _played_and_drained(player: Any, src: Any, timeout_s: float = 2.0) -> None:
+    """Until the player has finished and the driver has taken (or faulted) all it sent."""
+    await asyncio.to_thread(player.join)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if src.status.samples + sum(src.status.errors.values()) >= player.sent:
+            return
+        await asyncio.sleep(0.01)
+
+
+# --- data to-recording --------------------------------------------------------------------------
+
+
+def run_to_recording(args: argparse.Namespace) -> int:
+    from replay.convert import ConvertOptions, convert_file
+
+    if args.out.suffix != ".mcap":
+        raise ValueError(f"{args.out}: the recording must be an .mcap file")
+    opts = ConvertOptions(
+        rate_hz=args.rate,
+        position_noise_m=args.noise,
+        rotation_noise_deg=args.rot_noise,
+        jitter_ms=args.jitter,
+        latency_ms=args.latency,
+        dropout=args.dropouts,
+        seed=args.seed,
+    )
+    res = convert_file(args.file, args.out, opts, asf=args.asf, version=__version__)
+    print(
+        f"{args.out}: {res.samples} samples ({res.dropped} dropped) at {args.rate:g} Hz, "
+        f"{res.frames} frames, {res.ground_truth} ground-truth poses, {res.duration_s:.2f} s"
+    )
+    return 0

@@ -1,0 +1,121 @@
+"""CLI: to-recording → record replay:// → same frames; replay --as usb|serial via the drivers."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import replay.source  # noqa: F401  (registers replay://)
+from drivers.registry import open_source
+from replay.reader import read_recording
+from service.cli import main
+
+REPO = Path(__file__).resolve().parents[2]
+CMU = REPO / "assets" / "cmu"
+
+
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("cli") / "walk.mcap"
+    code = main(
+        [
+            "data",
+            "to-recording",
+            str(CMU / "02_01.amc.gz"),
+            "--asf",
+            str(CMU / "02.asf"),
+            "--out",
+            str(out),
+            "--rate",
+            "90",
+            "--noise",
+            "0.002",
+            "--jitter",
+            "2",
+            "--dropouts",
+            "0.01",
+            "--seed",
+            "5",
+        ]
+    )
+    assert code == 0
+    return out
+
+
+def test_to_recording_then_record_the_replay(walk: Path, tmp_path: Path, capsys) -> None:
+    capsys.readouterr()
+    again = tmp_path / "again.mcap"
+    assert main(["record", f"replay://{walk}?speed=0", "--out", str(again)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["recording"]["state"] == "closed"
+    first, second = read_recording(walk), read_recording(again)
+    assert summary["source"]["samples"] == len(first.samples) == len(second.samples)
+    assert len(second.frames) == len(first.frames) > 80
+    for a, b in zip(first.frames, second.frames, strict=True):
+        assert a.positions.tobytes() == b.positions.tobytes() and a.index == b.index
+
+
+def test_replay_as_usb_runs_the_real_driver(walk: Path, capsys) -> None:
+    capsys.readouterr()
+    assert main(["replay", str(walk), "--as", "usb", "--speed", "0"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    n = len(read_recording(walk).samples)
+    assert out["sent"] == out["source"]["samples"] == n
+    assert sum(out["source"]["errors"].values()) == 0
+
+
+def test_replay_as_serial_prints_a_pty_another_process_reads(walk: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    cmd = [
+        sys.executable,
+        "-c",
+        "import sys; from service.cli import main; sys.exit(main())",
+        "replay",
+        str(walk),
+        "--as",
+        "serial",
+        "--protocol",
+        "text",
+        "--speed",
+        "4",
+    ]
+    child = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        assert child.stdout is not None
+        url = child.stdout.readline().strip()
+        assert url.startswith("serial://") and url.endswith("protocol=text")
+
+        async def read(n: int) -> list:
+            src = open_source(url)
+            got = []
+            async with src:
+                async with asyncio.timeout(20):
+                    async for s in src:
+                        got.append(s)
+                        if len(got) == n:
+                            break
+            return got
+
+        got = asyncio.run(read(60))
+        assert len(got) == 60 and len({s.role for s in got}) == 3
+    finally:
+        child.kill()
+        child.wait()
+
+
+def test_cli_errors_are_one_line(tmp_path: Path, capsys) -> None:
+    assert main(["replay", str(tmp_path / "none.mcap"), "--as", "hid"]) == 2
+    assert "none.mcap" in capsys.readouterr().err
+    assert (
+        main(["data", "to-recording", str(CMU / "02_01.amc.gz"), "--out", str(tmp_path / "x.npz")])
+        == 2
+    )
+    assert ".mcap" in capsys.readouterr().err
