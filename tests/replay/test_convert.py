@@ -123,3 +123,26 @@ def test_recording_has_samples_frames_truth_and_identity_calibration(
 def test_bad_options(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         ConvertOptions(**kwargs)
+
+
+def test_shipped_demo_matches_its_documented_command(clip: SmplClip, tmp_path: Path) -> None:
+    demo = ASSETS.parent / "demo.mcap"
+    opts = ConvertOptions(
+        rate_hz=90,
+        position_noise_m=0.002,
+        rotation_noise_deg=0.5,
+        jitter_ms=2,
+        dropout=0.01,
+        seed=0,
+    )
+    fresh = tmp_path / "demo.mcap"
+    write_recording(clip, fresh, opts, source="02_01.amc.gz", version="t")
+    shipped, made = read_recording(demo), read_recording(fresh)
+    assert shipped.complete and shipped.session is not None
+    assert shipped.session.config["converter"] == made.session.config["converter"]  # type: ignore[union-attr]
+    assert len(shipped.samples) == len(made.samples) > 700
+    assert all(
+        a.t_host_ns == b.t_host_ns and np.array_equal(a.position, b.position)
+        for a, b in zip(shipped.samples, made.samples, strict=True)
+    )
+    assert len(shipped.frames) == len(made.frames) and len(shipped.ground_truth) == 86
