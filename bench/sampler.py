@@ -7,7 +7,7 @@ Weights are random (cost does not depend on them). One window = prior sample + K
 backward), with the scene feature already cached, as in the streaming sampler. Also timed: the
 scene encoder alone, and whole StreamingSampler runs (features, crop, sampling, publishing).
 
-Usage: .venv/bin/python bench/sampler.py [--reps-realtime 10] [--reps-paper 3]; prints one JSON.
+Usage: .venv/bin/python bench/sampler.py [--reps-realtime 5] [--reps-paper 2]; prints one JSON.
 """
 
 from __future__ import annotations
@@ -168,8 +168,8 @@ def bench_streaming(name: str, scene: Scene, frames: int) -> dict[str, object]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--reps-realtime", type=int, default=10)
-    parser.add_argument("--reps-paper", type=int, default=3)
+    parser.add_argument("--reps-realtime", type=int, default=5)
+    parser.add_argument("--reps-paper", type=int, default=2)
     parser.add_argument("--stream-frames", type=int, default=150)
     args = parser.parse_args()
     t0 = time.perf_counter()

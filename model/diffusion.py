@@ -86,7 +86,7 @@ class Diffusion:
             return torch.randn(x_init.shape, generator=generator, dtype=x_init.dtype).to(x_init)
 
         plan = respaced_steps(t0, k)
-        x = self.q_sample(x_init, torch.full((b,), plan[0]), noise())
+        x = self.q_sample(x_init, torch.full((b,), plan[0], device=x_init.device), noise())
         x0 = x_init
         for i, tau in enumerate(plan):
             t = torch.full((b,), tau, device=x_init.device)

@@ -56,9 +56,9 @@ class MotionPrior(nn.Module):
 
     def sample(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """Inference: z ~ N(0, I), decoded under the condition."""
-        z = torch.randn(cond.shape[0], self.latent_dim, generator=generator, device=cond.device).to(
-            cond.dtype
-        )
+        # Drawn on the generator's device (CPU by default), then moved: a seed gives the same z
+        # wherever the model runs.
+        z = torch.randn(cond.shape[0], self.latent_dim, generator=generator).to(cond)
         return self.decode(z, cond)
 
     def forward(

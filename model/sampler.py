@@ -179,17 +179,18 @@ class StreamingSampler:
         features = tracker_features(rot_n, pos_n, self.model.cfg.fps)[None].float()
         points, feature = self._scene_for(pos, frame)
         known, known_mask = self._known(frame) if self.inpaint else (None, None)
+        dev = self.model.offsets.device  # the model may live on a GPU; the ring stays on the CPU
         with torch.no_grad():
             motion = self.model.sample(
-                features,
-                points,
-                known,
-                known_mask,
+                features.to(dev),
+                None if points is None else points.to(dev),
+                None if known is None else known.to(dev),
+                None if known_mask is None else known_mask.to(dev),
                 self.generator,
                 scene_feature=feature,
                 steps=self.steps,
                 guidance=self.guidance,
-            )[0]
+            )[0].cpu()
         self.runs += 1
         kept = torch.zeros(self.window, dtype=torch.bool) if known_mask is None else known_mask[0]
         self.last_run = WindowRun(motion, kept, frame)
@@ -257,7 +258,7 @@ class StreamingSampler:
             )  # fmt: skip
             points = _points_to_window(torch.from_numpy(crop + origin), frame)[None]
             with torch.no_grad():
-                feature = self.model.encode_scene(points)
+                feature = self.model.encode_scene(points.to(self.model.offsets.device))
             self.scene_encodes += 1
             cache = self._cache = _SceneCache(key, crop + origin, feature)
         points = _points_to_window(torch.from_numpy(cache.world_points), frame)[None]
