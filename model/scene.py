@@ -33,6 +33,7 @@ FLOOR_BIN = 0.02
 FLOOR_MIN_SHARE = 0.05
 # Query-point x face pairs per signed-distance chunk (bounds memory to ~100 MB).
 SDF_CHUNK = 400_000
+SDF_EXACT_MAX_FACES = 5_000
 
 
 @dataclass
@@ -68,12 +69,15 @@ class Scene:
     def signed_distance(self, query: np.ndarray) -> np.ndarray | None:
         """Signed distance (M,) to the mesh, positive inside (as trimesh); None without a mesh.
 
-        Exact and dependency-free (trimesh's own needs rtree): the sign from the generalised winding
-        number, robust to unwelded vertices; cost O(M x faces), fine for room-scale meshes.
+        Up to SDF_EXACT_MAX_FACES faces: exact, with the sign from the generalised winding number
+        (robust to unwelded vertices, as in the habitat room); cost O(M x faces). Larger meshes:
+        trimesh's (an rtree for the closest point, ray tests for the sign: needs a closed mesh).
         """
         if self.mesh is None:
             return None
         q = np.asarray(query, dtype=np.float64).reshape(-1, 3)
+        if len(self.mesh.faces) > SDF_EXACT_MAX_FACES:
+            return np.asarray(trimesh.proximity.signed_distance(self.mesh, q))
         tri = np.asarray(self.mesh.triangles, dtype=np.float64)
         out = np.empty(len(q))
         step = max(1, SDF_CHUNK // max(1, len(tri)))

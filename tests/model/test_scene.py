@@ -169,3 +169,12 @@ def test_crop_far_from_scene_uses_nearest_points(room: Scene) -> None:
     nearest = np.sort(np.linalg.norm(room.points - [50.0, 1.7, 50.0], axis=1))[:64]
     got = np.linalg.norm(crop - np.array([0.0, 1.7, 0.0]), axis=1)  # crop origin = (50, 0, 50)
     assert np.allclose(np.sort(got), nearest, atol=1e-4)
+
+
+def test_signed_distance_on_a_large_mesh() -> None:
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=1.0)  # 20480 faces
+    s = Scene(points=np.asarray(sphere.vertices), floor_height=-1.0, mesh=sphere)
+    sd = s.signed_distance(np.array([[0.0, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 2.0, 0.0]]))
+    assert sd is not None
+    assert sd[0] == pytest.approx(1.0, abs=0.01) and sd[1] == pytest.approx(0.5, abs=0.01)
+    assert sd[2] == pytest.approx(-1.0, abs=0.01)
