@@ -11,12 +11,15 @@ Per dataset:
   elbow->wrist, both sides, and neck->head) and the source's bone; median / p95 / max over all
   frames and bones. Targets: median <= 3, p95 <= 8.
 - side_ok_frac: frames where each SMPL wrist and ankle is nearer the source's same-side joint than
-  the other side's (source scaled to the SMPL body about its pelvis). Target >= 0.99.
-  side_ok_frac_pairwise: frames where, for wrists and for ankles, pairing SMPL left/right with the
-  source's left/right is closer (sum of both distances) than the crossed pairing. Unlike the test
-  above it is immune to shifts common to both joints: with hands clasped or crossed (Bandai's
-  bows) or CMU's wider hips, the SMPL body's other proportions move each joint by more than the
-  gap between the source's two joints, so nearest-joint alone cannot tell a swap from proportions.
+  the other side's (source scaled about its pelvis to the SMPL body: ankles by the leg length,
+  wrists by pelvis-neck + arm length). Target >= 0.99.
+  side_ok_frac_pairwise: the same with pairings: SMPL left/right matched to the source's left/right
+  is closer (sum of both distances) than the crossed pairing; immune to shifts common to both
+  joints (CMU's longer legs and wider hips). side_by_joint: both tests for wrists and ankles apart,
+  and the nearest test over the frames where the source's two joints are >= 10 cm apart. With
+  hands clasped or crossed (Bandai's bows, "old" walks with hands behind the back, two-handed
+  slashes), the SMPL body's wider shoulders (35 cm vs Bandai's 24 cm, scaled) move each wrist by
+  more than the gap between the source's hands: nearest-joint then measures proportions, not swaps.
 - upright_frac: frames of standing clips with head above pelvis above both ankles. Standing clips:
   every clip whose name has none of lie, lying, crawl, roll, sit, floor, getup, kneel (all clips of
   these three datasets qualify). Target >= 0.99.
@@ -61,6 +64,8 @@ BONES = [(f"{s}_{a}", f"{s}_{b}") for s in ("left", "right")
          for a, b in (("hip", "knee"), ("knee", "ankle"), ("shoulder", "elbow"),
                       ("elbow", "wrist"))] + [("neck", "head")]  # fmt: skip
 TRACKERS = ("head", "left_wrist", "right_wrist")
+APART_M = 0.10
+SIDE_KEYS = [f"{j}_{k}" for j in ("wrist", "ankle") for k in ("nearest", "pairwise", "apart")]
 
 
 # --- minimal independent readers: source joint positions (m) and rotations per frame -----------
@@ -240,21 +245,31 @@ def evaluate_clip(job: tuple[str, str, str | None]) -> dict[str, Any]:
         sr = {k: src.rotations[names[k]][::step][:n] for k in TRACKERS}
         smpl = {k: p[:, JOINT_INDEX[k]] for k in names}
         angles = np.stack([_angle_deg(smpl[b] - smpl[a], sp[b] - sp[a]) for a, b in BONES], 1)
-        # Scale the source about its pelvis to the SMPL body (legs + pelvis-to-head length).
-        length = ("left_hip", "left_knee"), ("left_knee", "left_ankle"), ("pelvis", "head")
-        s_len = sum(np.linalg.norm(sp[b] - sp[a], axis=-1).mean() for a, b in length)
-        m_len = sum(np.linalg.norm(smpl[b] - smpl[a], axis=-1).mean() for a, b in length)
-        rel = {k: (sp[k] - sp["pelvis"]) * (m_len / s_len) + smpl["pelvis"] for k in sp}
-        side_ok, pairwise = np.ones(n, dtype=bool), np.ones(n, dtype=bool)
+        # Scale the source about its pelvis to the SMPL body, by the chain that reaches the joint.
+        chains = {
+            "ankle": [("left_hip", "left_knee"), ("left_knee", "left_ankle")],
+            "wrist": [("pelvis", "neck"), ("left_shoulder", "left_elbow"),
+                      ("left_elbow", "left_wrist")],
+        }  # fmt: skip
+        rel = {}
+        for j, chain in chains.items():
+            s_len = sum(np.linalg.norm(sp[b] - sp[a], axis=-1).mean() for a, b in chain)
+            m_len = sum(np.linalg.norm(smpl[b] - smpl[a], axis=-1).mean() for a, b in chain)
+            for k in (f"left_{j}", f"right_{j}"):
+                rel[k] = (sp[k] - sp["pelvis"]) * (m_len / s_len) + smpl["pelvis"]
+        side: dict[str, np.ndarray] = {}
         for j in ("wrist", "ankle"):
-            for s, o in (("left", "right"), ("right", "left")):
-                q = smpl[f"{s}_{j}"]
-                near = np.linalg.norm(q - rel[f"{s}_{j}"], axis=-1)
-                side_ok &= near < np.linalg.norm(q - rel[f"{o}_{j}"], axis=-1)
             ql, qr, sl, sr_ = (smpl[f"left_{j}"], smpl[f"right_{j}"], rel[f"left_{j}"],
                                rel[f"right_{j}"])  # fmt: skip
-            same = np.linalg.norm(ql - sl, axis=-1) + np.linalg.norm(qr - sr_, axis=-1)
-            pairwise &= same < np.linalg.norm(ql - sr_, axis=-1) + np.linalg.norm(qr - sl, axis=-1)
+            pairs = [
+                (a, qa, b, sb)
+                for a, qa in (("l", ql), ("r", qr))
+                for b, sb in (("l", sl), ("r", sr_))
+            ]
+            d = {(a, b): np.linalg.norm(qa - sb, axis=-1) for a, qa, b, sb in pairs}
+            side[f"{j}_nearest"] = (d["l", "l"] < d["l", "r"]) & (d["r", "r"] < d["r", "l"])
+            side[f"{j}_pairwise"] = d["l", "l"] + d["r", "r"] < d["l", "r"] + d["r", "l"]
+            side[f"{j}_apart"] = np.linalg.norm(sl - sr_, axis=-1) >= APART_M
         standing = not any(w in path.name.lower() for w in NOT_STANDING)
         y = {k: smpl[k][:, 1] for k in ("head", "pelvis", "left_ankle", "right_ankle")}
         upright = (y["head"] > y["pelvis"]) & (
@@ -265,8 +280,7 @@ def evaluate_clip(job: tuple[str, str, str | None]) -> dict[str, Any]:
         ]  # fmt: skip
         return {
             "dataset": dataset, "clip": path.name, "ok": True, "frames": n,
-            "angles": angles.astype(np.float32), "side_ok": side_ok,
-            "pairwise": pairwise,
+            "angles": angles.astype(np.float32), "side": side,
             "upright": upright if standing else None,
             "spread": np.concatenate(spread).astype(np.float32),
         }  # fmt: skip
@@ -299,6 +313,14 @@ def _stats(values: np.ndarray) -> dict[str, float]:
             "max": round(float(values.max()), 4), "n": int(values.size)}  # fmt: skip
 
 
+def _frac(mask: np.ndarray) -> float | None:
+    return round(float(mask.mean()), 6) if mask.size else None
+
+
+def _clip_side(r: dict[str, Any]) -> float:
+    return float(_frac(r["side"]["wrist_nearest"] & r["side"]["ankle_nearest"]) or 0.0)
+
+
 def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
     report: dict[str, Any] = {}
     for ds in DATASETS:
@@ -307,23 +329,27 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
         if not rs:
             continue
         angles = np.concatenate([r["angles"] for r in ok]) if ok else np.zeros((0, len(BONES)))
-        side = np.concatenate([r["side_ok"] for r in ok]) if ok else np.zeros(0, bool)
-        pair = np.concatenate([r["pairwise"] for r in ok]) if ok else np.zeros(0, bool)
+        side = {k: np.concatenate([r["side"][k] for r in ok]) for k in SIDE_KEYS} if ok else {}
         up = [r["upright"] for r in ok if r["upright"] is not None]
         upright = np.concatenate(up) if up else np.zeros(0, bool)
         spread = np.concatenate([r["spread"] for r in ok]) if ok else np.zeros(0)
         per_bone = {f"{a}->{b}": _stats(angles[:, k]) for k, (a, b) in enumerate(BONES)}
         report[ds] = {
-            "clips": len(rs), "processed": len(ok), "frames_30hz": int(side.size),
+            "clips": len(rs), "processed": len(ok), "frames_30hz": int(angles.shape[0]),
             "failures": [{"clip": r["clip"], "error": r["error"]} for r in rs if not r["ok"]][:10],
             "bone_angle_deg": _stats(angles.reshape(-1)), "bone_angle_deg_by_bone": per_bone,
-            "side_ok_frac": round(float(side.mean()), 6) if side.size else None,
-            "side_ok_frac_pairwise": round(float(pair.mean()), 6) if pair.size else None,
+            "side_ok_frac": _frac(side["wrist_nearest"] & side["ankle_nearest"]) if ok else None,
+            "side_ok_frac_pairwise": _frac(side["wrist_pairwise"] & side["ankle_pairwise"])
+                                     if ok else None,
+            "side_by_joint": {j: {
+                "nearest": _frac(side[f"{j}_nearest"]), "pairwise": _frac(side[f"{j}_pairwise"]),
+                "apart_frac": _frac(side[f"{j}_apart"]),
+                "nearest_when_apart": _frac(side[f"{j}_nearest"][side[f"{j}_apart"]]),
+            } for j in ("wrist", "ankle")} if ok else {},
             "standing_clips": len(up),
             "upright_frac": round(float(upright.mean()), 6) if upright.size else None,
             "tracker_offset_spread_deg": _stats(spread),
-            "worst_side_clips": sorted((round(float(r["pairwise"].mean()), 3), r["clip"])
-                                       for r in ok)[:5],
+            "worst_side_clips": sorted((_clip_side(r), r["clip"]) for r in ok)[:5],
             "worst_bone_clips": sorted(((round(float(np.percentile(r["angles"], 95)), 3), r["clip"])
                                         for r in ok), reverse=True)[:3],
         }  # fmt: skip
