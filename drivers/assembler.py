@@ -162,10 +162,14 @@ class FrameAssembler:
             return None
         pos = np.asarray(s.position, dtype=np.float64)
         quat = np.asarray(s.orientation, dtype=np.float64)
-        if pos.shape != (3,) or quat.shape != (4,) or not np.isfinite(pos).all():
-            self.stats.non_finite += 1
-            return None
-        if not np.isfinite(quat).all() or float(quat @ quat) == 0.0:
+        # Plain floats: for seven numbers this is several times faster than numpy reductions.
+        try:
+            px, py, pz = pos.tolist()
+            qx, qy, qz, qw = quat.tolist()
+        except (TypeError, ValueError):  # wrong shape
+            px = py = pz = qx = qy = qz = qw = math.nan
+        qq = qx * qx + qy * qy + qz * qz + qw * qw
+        if not math.isfinite(px + py + pz + qq) or qq == 0.0:  # NaN and ±inf survive the sums
             self.stats.non_finite += 1
             return None
         drop = self._order_fault(track, s)
@@ -214,10 +218,12 @@ class FrameAssembler:
         frames: list[AssembledFrame] = []
         if self._next_k is None:
             return frames
-        self._skip_backlog(now)
+        wait = self.config.max_wait_ns
+        if now >= self.grid_time(self._next_k) + wait:
+            self._skip_backlog(now)
         while True:
             g = self.grid_time(self._next_k)
-            expired = now >= g + self.config.max_wait_ns
+            expired = now >= g + wait
             if not expired and (deadline_only or not self._all_reached(g)):
                 break
             frames.append(self._make_frame(self._next_k, g, now))

@@ -252,3 +252,11 @@ def test_random_streams_give_consecutive_deterministic_frames(
         assert x.positions.tobytes() == y.positions.tobytes()
         assert x.orientations.tobytes() == y.orientations.tobytes()
         assert x.flags.tobytes() == y.flags.tobytes()
+
+
+def test_malformed_arrays_are_counted_not_raised() -> None:
+    asm = FrameAssembler()
+    asm.push(TrackerSample(Role.HEAD, NS_PER_S, np.zeros(2), IDENT))
+    asm.push(TrackerSample(Role.HEAD, NS_PER_S, np.zeros(3), np.zeros((2, 2))))
+    asm.push(TrackerSample(Role.HEAD, NS_PER_S, np.array([0.0, math.inf, 0.0]), IDENT))
+    assert (asm.stats.non_finite, asm.stats.accepted) == (3, 0)
