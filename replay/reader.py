@@ -103,8 +103,18 @@ class RecordingReader:
         return RecordedMessage(channel.topic, rec.log_time, rec.sequence, data)
 
     def session(self) -> sc.SessionMeta | None:
+        """The session record, its calibration replaced by the newest one made during it."""
         meta = self.metadata.get(sc.SESSION_METADATA)
-        return None if meta is None else sc.SessionMeta.from_metadata(meta, str(self.path))
+        if meta is None:
+            return None
+        session = sc.SessionMeta.from_metadata(meta, str(self.path))
+        later = self.metadata.get(sc.CALIBRATION_METADATA)
+        if later is not None:
+            try:
+                session.calibration = json.loads(later["calibration"])
+            except (KeyError, ValueError) as exc:
+                raise ValueError(f"{self.path}: bad calibration record ({exc!r})") from None
+        return session
 
 
 def _where(path: Path, m: RecordedMessage) -> str:

@@ -134,6 +134,10 @@ class Recorder:
             if self.ok:
                 self._guard(self._writer.add_metadata, name, data)
 
+    def write_calibration(self, calibration: dict[str, Any]) -> None:
+        """A calibration made after the start (e.g. the T-pose step); the newest one wins."""
+        self.write_metadata(sc.CALIBRATION_METADATA, {"calibration": json.dumps(calibration)})
+
     def flush(self) -> None:
         """Close the open chunk and hand everything written so far to the OS."""
         with self._lock:

@@ -21,6 +21,7 @@ from drivers.base import Role, TrackerSample
 from model.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 
 SESSION_METADATA = "s2stream.session"  # name of the MCAP metadata record
+CALIBRATION_METADATA = "s2stream.calibration"  # a calibration made during the session
 FORMAT_VERSION = "1"
 
 

@@ -159,3 +159,12 @@ def test_flush_closes_the_open_chunk(tmp_path: Path) -> None:
     assert len(before.samples) == 0 and not before.complete
     assert len(after.samples) == len(items) and not after.complete
     assert rec.status.chunks == 1
+
+
+def test_a_later_calibration_replaces_the_session_one(tmp_path: Path) -> None:
+    path = tmp_path / "c.mcap"
+    with Recorder(path, META) as rec:
+        rec.write_calibration({"floor_y": 0.25})
+    rec2 = read_recording(path)
+    assert rec2.session is not None and rec2.session.calibration == {"floor_y": 0.25}
+    assert rec2.session.scene_hash == "abc"

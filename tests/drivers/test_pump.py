@@ -1,0 +1,53 @@
+"""pump: samples and live ticks into the assembler; only frame-emitting ticks are recorded."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import numpy as np
+
+from drivers.assembler import NS_PER_S, AssembledFrame, FrameAssembler, RoleFlag, Tick
+from drivers.base import TRACKED_ROLES, TrackerSample
+from drivers.pump import pump
+from replay.reader import read_recording
+from replay.recorder import Recorder
+from replay.schemas import SessionMeta
+
+MS = 1_000_000
+
+
+def test_silent_source_is_ticked_and_the_emitting_tick_recorded(tmp_path: Path) -> None:
+    t0 = 30 * NS_PER_S // 30  # a grid point
+    frames: list[AssembledFrame] = []
+    done = asyncio.Event()
+
+    def on_frame(f: AssembledFrame) -> None:
+        frames.append(f)
+        done.set()
+
+    async def source() -> AsyncIterator[TrackerSample]:
+        for r in TRACKED_ROLES:
+            yield TrackerSample(r, t0 - MS, np.zeros(3), np.array([0.0, 0, 0, 1]))
+        await done.wait()  # then silence: only the pump's ticks can emit the frame
+
+    now = iter([t0 + 50 * MS, t0 + 120 * MS] + [t0 + 130 * MS] * 1000)
+    with Recorder(tmp_path / "p.mcap", SessionMeta("t")) as rec:
+        asyncio.run(
+            pump(
+                source(),
+                FrameAssembler(),
+                on_frame,
+                recorder=rec,
+                tick_s=0.001,
+                clock=lambda: next(now),
+            )
+        )
+    assert [f.index for f in frames] == [30]
+    assert frames[0].role_flag(TRACKED_ROLES[0]) == RoleFlag.HELD
+    got = read_recording(tmp_path / "p.mcap")
+    # Three samples, then the tick at +120 ms that emitted the frame (the +50 ms one did nothing).
+    assert [type(x) for x in got.inputs] == [TrackerSample] * 3 + [Tick]
+    assert got.inputs[-1] == Tick(t0 + 120 * MS)
+    assert len(got.frames) == 1
