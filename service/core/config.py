@@ -59,6 +59,10 @@ class Settings(BaseSettings):
     tick_ms: int = Field(default=20, ge=1)
     # Scene point count for uploads (surface samples of meshes).
     scene_points: int = Field(default=100_000, ge=1000)
+    # Kernel send buffer of each connection (0: the OS default, which autotunes to megabytes on
+    # loopback). Small keeps a slow client's backlog in its bounded queue, where frames are
+    # dropped and counted, instead of seconds of stale frames in the kernel.
+    send_buffer_bytes: int = Field(default=64 * 1024, ge=0)
     tls_certfile: Path | None = None
     tls_keyfile: Path | None = None
     log_level: Literal["debug", "info", "warning", "error"] = "info"
