@@ -23,12 +23,12 @@ from typing import Protocol
 import numpy as np
 
 from drivers.base import Role, TrackerSample
-from drivers.protocol import U32_MOD, PosePayload, pack_pose
+from drivers.protocol import PosePayload, pack_pose
 from replay.fake_hid import FakeHidDevice
 from replay.fake_serial import encode_stream
 from replay.fake_usb import FakeUsbDevice
+from replay.passes import PassShifter, to_payload
 from replay.reader import iter_inputs
-from replay.source import _Looper
 
 
 class Sink(Protocol):
@@ -80,13 +80,6 @@ class PlayerOptions:
             raise ValueError(f"bad player options {self}: need speed, jitter ≥ 0, 0 ≤ drop < 1")
 
 
-def to_payload(s: TrackerSample, sensor: int, seq: int) -> PosePayload:
-    dev = s.t_device_us if s.t_device_us is not None else s.t_host_ns // 1000
-    pos = tuple(float(v) for v in s.position)
-    quat = tuple(float(v) for v in s.orientation)
-    return PosePayload(dev % U32_MOD, seq % 256, sensor, s.flags & 0xFFFF, pos, quat, s.buttons)  # type: ignore[arg-type]
-
-
 class Player:
     """Plays `path` into `sink` on a background thread (`start`/`stop`/`join`) or inline (`run`)."""
 
@@ -108,7 +101,7 @@ class Player:
         opts = self.options
         rng = np.random.default_rng(opts.seed)
         own_seq: dict[Role, int] = {}
-        looper = _Looper()
+        looper = PassShifter()
         t0: int | None = None
         while True:
             first = last = None

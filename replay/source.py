@@ -23,15 +23,14 @@ import numpy as np
 
 from drivers.assembler import Tick
 from drivers.base import Role, SourceInfo, TrackerSample, TrackerSource
-from drivers.protocol import PosePayload
 from drivers.registry import register_scheme
 from drivers.urls import SourceUrl
 from drivers.validate import SampleValidator, ValidatorConfig
+from replay.passes import PassShifter, item_time, to_payload
 from replay.reader import RecordingReader, iter_inputs
 
 _ACCEPTED = "speed (≥ 0), loop (0/1), clock (recorded|live)"
 _TRUE, _FALSE = {"1", "true", "yes", "on"}, {"0", "false", "no", "off"}
-PASS_GAP_NS = 1_000_000_000 // 30
 
 
 @dataclass(frozen=True)
@@ -72,42 +71,6 @@ def parse_replay_url(url: str) -> ReplayOptions:
     if opts.clock == "live" and opts.speed == 0:
         raise ValueError("replay clock=live needs a speed > 0")
     return opts
-
-
-def _time(item: TrackerSample | Tick) -> int:
-    return item.t_now_ns if isinstance(item, Tick) else item.t_host_ns
-
-
-class _Looper:
-    """Shifts times and continues sequence numbers across passes of the same recording."""
-
-    def __init__(self) -> None:
-        self.shift_ns = 0
-        self._seq_out: dict[object, int] = {}  # (device, role) → last seq yielded
-        self._seq_add: dict[object, int] = {}  # (device, role) → offset for this pass
-
-    def new_pass(self, span_ns: int) -> None:
-        self.shift_ns += span_ns + PASS_GAP_NS
-        self._seq_add.clear()
-
-    def apply(self, item: TrackerSample | Tick) -> TrackerSample | Tick:
-        if isinstance(item, Tick):
-            return Tick(item.t_now_ns + self.shift_ns)
-        seq = item.seq
-        if seq is not None:
-            key = (item.device_id, item.role)
-            if key not in self._seq_add:
-                last = self._seq_out.get(key)
-                self._seq_add[key] = 0 if last is None else (last + 1 - seq) % 256
-            seq = (seq + self._seq_add[key]) % 256
-            self._seq_out[key] = seq
-        dev = item.t_device_us
-        return dataclasses.replace(
-            item,
-            t_host_ns=item.t_host_ns + self.shift_ns,
-            t_device_us=None if dev is None else dev + self.shift_ns // 1000,
-            seq=seq,
-        )
 
 
 class ReplaySource(TrackerSource):
@@ -154,11 +117,11 @@ class ReplaySource(TrackerSource):
             yield item
 
     def _passes(self) -> Iterator[TrackerSample | Tick]:
-        looper = _Looper()
+        looper = PassShifter()
         while True:
             first = last = None
             for item in iter_inputs(self.options.path):
-                t = _time(item)
+                t = item_time(item)
                 first = t if first is None else first
                 last = t
                 yield looper.apply(item)
@@ -173,7 +136,7 @@ class ReplaySource(TrackerSource):
         for item in self._passes():
             if live and isinstance(item, Tick):
                 continue
-            t = _time(item)
+            t = item_time(item)
             t0 = t if t0 is None else t0
             delay = wall0 + int((t - t0) / speed) - time.monotonic_ns() if speed > 0 else 0
             if await self._closed_within(max(delay, 0) / 1e9):
@@ -200,16 +163,7 @@ class ReplaySource(TrackerSource):
 
     def _check(self, s: TrackerSample) -> TrackerSample | None:
         """Count faults like a live source; pass good samples through bit for bit."""
-        dev = s.t_device_us if s.t_device_us is not None else s.t_host_ns // 1000
-        payload = PosePayload(
-            dev,
-            (s.seq or 0) % 256,
-            int(s.role),
-            s.flags,
-            tuple(float(v) for v in s.position),  # type: ignore[arg-type]
-            tuple(float(v) for v in s.orientation),  # type: ignore[arg-type]
-            s.buttons,
-        )
+        payload = to_payload(s, int(s.role), s.seq or 0, wrap=False)
         checked = self._validator.accept(payload, s.t_host_ns)
         if checked is None:
             return None

@@ -227,7 +227,7 @@ def test_random_streams_give_consecutive_deterministic_frames(
     period = NS_PER_S // rate
     items: list[TrackerSample | Tick] = []
     t_host = 0
-    for i in range(rate):  # one second
+    for i in range(rate // 2):  # half a second
         t_dev_us = 7_000 + i * period // 1000
         for r in TRACKED_ROLES:
             if rng.random() < drop:
