@@ -36,6 +36,8 @@ class Baseline(nn.Module):
         self.register_buffer("feat_std", torch.ones(FEATURE_DIM))
 
     def set_feature_stats(self, mean: Tensor, std: Tensor) -> None:
+        if mean.shape != (FEATURE_DIM,) or std.shape != (FEATURE_DIM,):
+            raise ValueError(f"feature stats must be ({FEATURE_DIM},) each")
         self.feat_mean.copy_(mean)
         self.feat_std.copy_(std.clamp_min(1e-3))
 
