@@ -1,0 +1,54 @@
+"""SIGTERM: recordings are finished, WebSockets close with 1001, the process exits."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+from pathlib import Path
+
+from conftest import start_server
+from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
+
+from replay.reader import read_recording
+from service.client import PoseStream
+
+
+def test_sigterm_finishes_recordings_and_closes_sockets_with_1001(
+    tmp_path: Path, walk_recording: Path
+) -> None:
+    srv = start_server(tmp_path, "--untrained")
+    try:
+        rest = srv.rest()
+        body = {"source": f"replay+hid:{walk_recording}?loop=1", "record": True}
+        sid = rest.create_session(body)["id"]
+        ing_sid = rest.create_session({"source": "ingest:"})["id"]
+        rec_name = rest.session(sid)["recording"]["name"]
+
+        async def main() -> tuple[int | None, int | None, int]:
+            async with (
+                PoseStream(rest.ws_url(sid), reconnect=False) as stream,
+                connect(rest.ws_url(ing_sid, "ingest")) as ingest,
+            ):
+                await ingest.recv()
+                n = 0
+                async for _ in stream:
+                    n += 1
+                    if n == 20:
+                        srv.proc.send_signal(signal.SIGTERM)
+                try:
+                    while True:
+                        await ingest.recv()
+                except ConnectionClosed as exc:
+                    ingest_code = exc.rcvd.code if exc.rcvd else None
+                return stream.close_code, ingest_code, n
+
+        pose_code, ingest_code, n = asyncio.run(main())
+        assert pose_code == 1001 and ingest_code == 1001 and n >= 20
+        srv.proc.wait(timeout=30)
+    finally:
+        srv.stop()
+    rec = read_recording(srv.data_dir / "recordings" / rec_name)
+    assert rec.complete and rec.error is None  # finished (summary written), not cut off
+    assert len(rec.poses) >= 20 and len(rec.samples) > 0
+    assert "shutting down" in srv.log.read_text() or "closed" in srv.log.read_text()
