@@ -39,7 +39,7 @@ from drivers.validate import SampleValidator
 MS = 1_000_000
 
 
-def make_payloads(seconds: float, rate: int) -> list[PosePayload]:
+def make_payloads(seconds: float, rate: int, phase_us: int = 0) -> list[PosePayload]:
     out = []
     for i in range(int(seconds * rate)):
         t = i / rate
@@ -47,7 +47,7 @@ def make_payloads(seconds: float, rate: int) -> list[PosePayload]:
             h = 0.3 * math.sin(t + sensor)
             out.append(
                 PosePayload(
-                    1_000 + i * 1_000_000 // rate,
+                    1_000 + phase_us + i * 1_000_000 // rate,
                     i % 256,
                     sensor,
                     0,
@@ -146,22 +146,26 @@ def assemble_only(payloads: list[PosePayload]) -> float:
 
 
 def latency(rate: int, seconds: float, jitter_ms: float, seed: int) -> dict[str, float]:
-    payloads = make_payloads(seconds, rate)
-    times = receive_times(payloads, jitter_ms, seed)
-    validator = SampleValidator(SourceStatus())
-    asm = FrameAssembler()
-    after_grid, after_capture = [], []
-    push_s = []
-    for p, t in zip(payloads, times, strict=True):
-        s = validator.accept(p, t)
-        if s is None:
-            continue
-        t0 = time.perf_counter()
-        frames = asm.push(s)
-        push_s.append(time.perf_counter() - t0)
-        for f in frames:
-            after_grid.append((f.t_assembled_ns - f.t_grid_ns) / MS)
-            after_capture.append((f.t_assembled_ns - f.t_capture_ns) / MS)
+    """Pooled over 10 device-clock phases against the host grid (a real device's is arbitrary)."""
+    after_grid: list[float] = []
+    after_capture: list[float] = []
+    push_s: list[float] = []
+    for k in range(10):
+        phase_us = k * 1_000_000 // rate // 10
+        payloads = make_payloads(seconds / 10, rate, phase_us)
+        times = receive_times(payloads, jitter_ms, seed + k)
+        validator = SampleValidator(SourceStatus())
+        asm = FrameAssembler()
+        for p, t in zip(payloads, times, strict=True):
+            s = validator.accept(p, t)
+            if s is None:
+                continue
+            t0 = time.perf_counter()
+            frames = asm.push(s)
+            push_s.append(time.perf_counter() - t0)
+            for f in frames:
+                after_grid.append((f.t_assembled_ns - f.t_grid_ns) / MS)
+                after_capture.append((f.t_assembled_ns - f.t_capture_ns) / MS)
     g, c = np.array(after_grid), np.array(after_capture)
     return {
         "rate_hz": rate,
