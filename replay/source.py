@@ -93,6 +93,7 @@ class ReplaySource(TrackerSource):
             self.status, role_map={int(r): r for r in Role}, config=checks
         )
         self._closed = asyncio.Event()
+        self._own_seq: dict[Role, int] = {}
         self._stream = self._paced()
         self.status.connected = True
 
@@ -163,7 +164,10 @@ class ReplaySource(TrackerSource):
 
     def _check(self, s: TrackerSample) -> TrackerSample | None:
         """Count faults like a live source; pass good samples through bit for bit."""
-        payload = to_payload(s, int(s.role), s.seq or 0, wrap=False)
+        seq = s.seq
+        if seq is None:  # a recording without seqs: number them, so order checks still work
+            seq = self._own_seq[s.role] = self._own_seq.get(s.role, -1) + 1
+        payload = to_payload(s, int(s.role), seq, wrap=False)
         checked = self._validator.accept(payload, s.t_host_ns)
         if checked is None:
             return None

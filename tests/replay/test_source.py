@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -164,3 +165,21 @@ def test_missing_file_fails_on_open(tmp_path: Path) -> None:
     src = ReplaySource(f"replay://{tmp_path}/nope.mcap")
     with pytest.raises(FileNotFoundError, match=r"nope\.mcap"):
         asyncio.run(src.open())
+
+
+def test_samples_without_seq_or_device_time_replay_in_full(tmp_path: Path) -> None:
+    path = tmp_path / "bare.mcap"
+    items = [x for x in session_stream(0.5) if isinstance(x, TrackerSample)]
+    bare = [dataclasses.replace(s, seq=None, t_device_us=None) for s in items]
+    with Recorder(path, SessionMeta("t")) as rec:
+        for s in bare:
+            rec.write_sample(s)
+
+    async def run() -> list[TrackerSample]:
+        src = ReplaySource(f"replay://{path}?speed=0")
+        async with src:
+            return [s async for s in src]
+
+    got = asyncio.run(run())
+    assert [s.t_host_ns for s in got] == [s.t_host_ns for s in bare]
+    assert all(s.seq is None for s in got)
