@@ -119,3 +119,15 @@ def test_cli_errors_are_one_line(tmp_path: Path, capsys) -> None:
         == 2
     )
     assert ".mcap" in capsys.readouterr().err
+
+
+def test_record_a_live_looping_source_for_a_duration(walk: Path, tmp_path: Path, capsys) -> None:
+    capsys.readouterr()
+    out = tmp_path / "live.mcap"
+    url = f"replay://{walk}?clock=live&speed=1&loop=1"
+    assert main(["record", url, "--out", str(out), "--duration", "0.5"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    rec = read_recording(out)
+    assert rec.complete and summary["recording"]["state"] == "closed"
+    assert len(rec.samples) == summary["source"]["samples"] > 0
+    assert rec.session is not None and rec.session.source_url == url
