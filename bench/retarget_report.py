@@ -11,8 +11,8 @@ Per dataset:
   elbow->wrist, both sides, and neck->head) and the source's bone; median / p95 / max over all
   frames and bones. Targets: median <= 3, p95 <= 8.
 - side_ok_frac: frames where each SMPL wrist and ankle is nearer the source's same-side joint than
-  the other side's (source scaled about its pelvis to the SMPL body: ankles by the leg length,
-  wrists by pelvis-neck + arm length). Target >= 0.99.
+  the other side's (source scaled about its pelvis to the SMPL body's size: legs + pelvis-to-head
+  length). Target >= 0.99.
   side_ok_frac_pairwise: the same with pairings: SMPL left/right matched to the source's left/right
   is closer (sum of both distances) than the crossed pairing; immune to shifts common to both
   joints (CMU's longer legs and wider hips). side_by_joint: both tests for wrists and ankles apart,
@@ -211,8 +211,9 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    cos = np.clip((_unit(a) * _unit(b)).sum(-1), -1.0, 1.0)
-    return np.degrees(np.arccos(cos))
+    """Angle between directions via atan2 (precise near 0, unlike arccos)."""
+    a, b = _unit(a), _unit(b)
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), (a * b).sum(-1)))
 
 
 def _spread_deg(offsets: np.ndarray) -> np.ndarray:
@@ -245,18 +246,11 @@ def evaluate_clip(job: tuple[str, str, str | None]) -> dict[str, Any]:
         sr = {k: src.rotations[names[k]][::step][:n] for k in TRACKERS}
         smpl = {k: p[:, JOINT_INDEX[k]] for k in names}
         angles = np.stack([_angle_deg(smpl[b] - smpl[a], sp[b] - sp[a]) for a, b in BONES], 1)
-        # Scale the source about its pelvis to the SMPL body, by the chain that reaches the joint.
-        chains = {
-            "ankle": [("left_hip", "left_knee"), ("left_knee", "left_ankle")],
-            "wrist": [("pelvis", "neck"), ("left_shoulder", "left_elbow"),
-                      ("left_elbow", "left_wrist")],
-        }  # fmt: skip
-        rel = {}
-        for j, chain in chains.items():
-            s_len = sum(np.linalg.norm(sp[b] - sp[a], axis=-1).mean() for a, b in chain)
-            m_len = sum(np.linalg.norm(smpl[b] - smpl[a], axis=-1).mean() for a, b in chain)
-            for k in (f"left_{j}", f"right_{j}"):
-                rel[k] = (sp[k] - sp["pelvis"]) * (m_len / s_len) + smpl["pelvis"]
+        # Scale the source about its pelvis to the SMPL body's size (legs + pelvis-to-head).
+        length = ("left_hip", "left_knee"), ("left_knee", "left_ankle"), ("pelvis", "head")
+        s_len = sum(np.linalg.norm(sp[b] - sp[a], axis=-1).mean() for a, b in length)
+        m_len = sum(np.linalg.norm(smpl[b] - smpl[a], axis=-1).mean() for a, b in length)
+        rel = {k: (sp[k] - sp["pelvis"]) * (m_len / s_len) + smpl["pelvis"] for k in sp}
         side: dict[str, np.ndarray] = {}
         for j in ("wrist", "ankle"):
             ql, qr, sl, sr_ = (smpl[f"left_{j}"], smpl[f"right_{j}"], rel[f"left_{j}"],
@@ -280,9 +274,9 @@ def evaluate_clip(job: tuple[str, str, str | None]) -> dict[str, Any]:
         ]  # fmt: skip
         return {
             "dataset": dataset, "clip": path.name, "ok": True, "frames": n,
-            "angles": angles.astype(np.float32), "side": side,
+            "angles": angles, "side": side,
             "upright": upright if standing else None,
-            "spread": np.concatenate(spread).astype(np.float32),
+            "spread": np.concatenate(spread),
         }  # fmt: skip
     except Exception as exc:  # a failing clip is reported, not fatal to the report
         return {"dataset": dataset, "clip": path.name, "ok": False, "error": repr(exc)[:300]}
@@ -309,8 +303,8 @@ def _stats(values: np.ndarray) -> dict[str, float]:
     if values.size == 0:
         return {}
     q = np.percentile(values, [50, 95])
-    return {"median": round(float(q[0]), 4), "p95": round(float(q[1]), 4),
-            "max": round(float(values.max()), 4), "n": int(values.size)}  # fmt: skip
+    return {"median": float(f"{q[0]:.4g}"), "p95": float(f"{q[1]:.4g}"),
+            "max": float(f"{values.max():.4g}"), "n": int(values.size)}  # fmt: skip
 
 
 def _frac(mask: np.ndarray) -> float | None:
