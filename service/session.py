@@ -130,9 +130,11 @@ class Session:
             )
         )
         self.ring = RingBuffer(2 * cfg.window)
-        # Frames leave the model in bursts of `stride`: a queue shorter than two bursts would drop
-        # frames even for a client that keeps up.
-        queue = max(config.hub_queue, 2 * (config.stride or cfg.stride))
+        # Frames leave the model in bursts: `stride` frames, or up to the worker's backlog cap
+        # when it catches up. A queue shorter than a burst would drop frames even for a client
+        # that keeps up, so it holds at least one largest burst plus a stride.
+        stride = config.stride or cfg.stride
+        queue = max(config.hub_queue, min(worker.max_backlog, cfg.window - 1) + stride)
         self.hub = Hub(queue=queue, resume_frames=config.resume_frames)
         self.calibration = config.calibration
         self.recent: deque[TrackerSample] = deque()

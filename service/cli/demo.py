@@ -1,86 +1,78 @@
-"""`s2stream demo`: the main job on built-in defaults.
+"""`s2stream demo`: the live service on built-in defaults.
 
-The live streaming service is not built yet (see the issues). Until it is, the demo runs the most
-complete real path the project has, end to end on the bundled CMU walk: read the ASF/AMC file,
-retarget it onto SMPL-22, synthesise the head/wrist tracker signal, and print a summary.
+Serves 127.0.0.1:8000 with one session: the bundled tracker recording (`assets/demo.mcap`, made
+from a CMU walk) replayed through a fake HID tracker hub that the real HID driver reads, in the
+bundled habitat room (Z-up), with the shipped checkpoint, or, while none is shipped, random
+weights flagged `untrained` everywhere (announced loudly).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import time
+import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from model.data.clip import SmplClip
-from model.data.mocap import MocapClip
+if TYPE_CHECKING:
+    from fastapi import FastAPI
 
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
-DEFAULT_CLIP = ASSETS / "cmu" / "02_01.amc.gz"
+DEMO_RECORDING = ASSETS / "demo.mcap"
+UNTRAINED_NOTICE = """
+********************************************************************************
+*  NO TRAINED CHECKPOINT IS SHIPPED YET: the demo runs RANDOM WEIGHTS.         *
+*  The stream, timings and protocol are real; the body motion is not.          *
+*  Every hello, status and frame says "untrained" (frame flag bit 0).          *
+********************************************************************************
+"""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
-        help="run the demo on built-in defaults",
+        help="serve the live demo (replayed trackers → pose stream)",
         description=(
-            "Run the demo. Today: import the bundled CMU walk, retarget it onto SMPL-22, "
-            "synthesise its tracker signals and print a summary (the live service comes later)."
+            "Serve the streaming service with one demo session: assets/demo.mcap replayed through "
+            "a fake HID hub (read by the real HID driver), the bundled habitat room, the shipped "
+            "checkpoint (or random weights, flagged untrained, while none is shipped)."
         ),
     )
-    p.add_argument(
-        "--clip", type=Path, default=DEFAULT_CLIP, help="mocap file (default: %(default)s)"
-    )
-    p.add_argument("--asf", type=Path, default=None, help="ASF skeleton for an .amc clip")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default %(default)s)")
+    p.add_argument("--port", type=int, default=8000, help="port (default %(default)s)")
+    p.add_argument("--recording", type=Path, default=DEMO_RECORDING, help="tracker recording")
+    p.add_argument("--checkpoint", type=Path, default=None, help="model checkpoint (.pt)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    # Imported here so `s2stream --help` stays fast.
-    from model.data.readers import read_mocap
-    from model.data.retarget import retarget
-    from model.signals import tracker_features, trackers_from_fk
+    from service.cli.serve import serve
+    from service.core.config import load_settings
+    from service.models import shipped_checkpoint
 
-    print("s2stream demo: the live streaming service is not built yet; running the data path")
-    print(f"  reading   {args.clip}")
-    t0 = time.perf_counter()
-    src = read_mocap(args.clip, asf=args.asf)
-    t1 = time.perf_counter()
-    print(f"  retarget  {len(src.joint_names)} source joints @ {src.fps:g} fps → SMPL-22 @ 30 fps")
-    clip = retarget(src)
-    t2 = time.perf_counter()
-    g_rot, joints = clip.fk()
-    import torch
+    if not args.recording.is_file():
+        raise FileNotFoundError(f"{args.recording}: demo recording not found")
+    settings = load_settings(None, host=args.host, port=args.port, checkpoint=args.checkpoint)
+    untrained = settings.checkpoint is None and shipped_checkpoint(settings.checkpoint_dir) is None
+    if untrained:
+        settings = settings.model_copy(update={"untrained": True})
+        print(UNTRAINED_NOTICE, file=sys.stderr)
+    recording = args.recording.resolve()
 
-    rot, pos = trackers_from_fk(torch.from_numpy(g_rot), torch.from_numpy(joints))
-    feats = tracker_features(rot, pos, fps=clip.fps).numpy()
-    t3 = time.perf_counter()
-    summary = _summary(src, clip, joints, feats, (t1 - t0, t2 - t1, t3 - t2))
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        for key, value in summary.items():
-            print(f"  {key:<28} {value}")
-    return 0
+    async def on_started(app: FastAPI) -> None:
+        from service.schemas import SessionCreate
 
+        body = SessionCreate(
+            source=f"replay+hid:{recording}?loop=1", scene="simple_room", name="demo"
+        )
+        session = await app.state.manager.create(body)
+        base = f"{settings.host}:{settings.port}"
+        ws = f"ws://{base}/v1/sessions/{session.id}/pose"
+        print("\ns2stream demo is live" + (" (UNTRAINED weights)" if untrained else ""))
+        print(f"  session     {session.id}  ({session.config.source_url})")
+        print(f"  pose stream {ws}?format=json&rotation=quat&positions=1")
+        print(f"  dashboard   http://{base}/dashboard")
+        print(f"  REST        http://{base}/v1/sessions/{session.id}")
+        print(f"  try         .venv/bin/python examples/subscribe.py {ws} --frames 30")
+        print("  stop        Ctrl+C\n", flush=True)
 
-def _summary(
-    src: MocapClip, clip: SmplClip, joints: np.ndarray, feats: np.ndarray, times: tuple[float, ...]
-) -> dict[str, object]:
-    head, pelvis = joints[:, 15], joints[:, 0]
-    travelled = float(np.linalg.norm(np.diff(pelvis[:, [0, 2]], axis=0), axis=1).sum())
-    return {
-        "source": f"{src.name} ({src.source_format}, {src.num_frames} frames, {src.fps:g} fps)",
-        "smpl_frames": clip.num_frames,
-        "duration_s": round(clip.num_frames / clip.fps, 2),
-        "head_height_mean_m": round(float(head[:, 1].mean() - joints[:, [10, 11], 1].min()), 3),
-        "pelvis_path_length_m": round(travelled, 2),
-        "tracker_feature_shape": list(feats.shape),
-        "tracker_feature_finite": bool(np.isfinite(feats).all()),
-        "time_read_s": round(times[0], 3),
-        "time_retarget_s": round(times[1], 3),
-        "time_signals_s": round(times[2], 3),
-    }
+    return serve(settings, on_started=on_started)

@@ -5,8 +5,12 @@ from __future__ import annotations
 import argparse
 import logging
 import socket
+from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from fastapi import FastAPI
 
 log = logging.getLogger(__name__)
 
@@ -55,8 +59,14 @@ def run(args: argparse.Namespace) -> int:
     return serve(settings)
 
 
-def serve(settings: Any, *, source_inject: dict[str, Any] | None = None, banner: Any = None) -> int:
-    """Check the bind and the model, then run uvicorn until SIGINT/SIGTERM."""
+def serve(
+    settings: Any,
+    *,
+    source_inject: dict[str, Any] | None = None,
+    on_started: Callable[[FastAPI], Awaitable[None]] | None = None,
+) -> int:
+    """Check the bind and the model, then run uvicorn until SIGINT/SIGTERM; `on_started(app)`
+    runs once the socket listens (the demo creates its session there)."""
     import uvicorn
 
     from service.app import create_app, shutdown
@@ -81,8 +91,8 @@ def serve(settings: Any, *, source_inject: dict[str, Any] | None = None, banner:
 
         async def startup(self, sockets: Any = None) -> None:
             await super().startup(sockets)
-            if banner is not None and self.started:
-                banner(self)
+            if on_started is not None and self.started:
+                await on_started(app)
 
     config = uvicorn.Config(
         app,

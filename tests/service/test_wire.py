@@ -150,3 +150,19 @@ def test_ingest_binary_and_json_round_trip() -> None:
 def test_ingest_json_errors_name_the_problem(text: str, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         ingest_wire.decode_json(text)
+
+
+@given(seed=st.integers(0, 10_000))
+def test_engine_conversions_in_the_protocol_doc(seed: int) -> None:
+    """docs/protocol.md §6: the quaternion formulas equal the basis change B·R·Bᵀ."""
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    r = rnp.quat_to_matrix(q)
+    x, y, z, w = q
+    unity = np.diag([1.0, 1.0, -1.0])
+    unreal = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    for basis, q_engine in ((unity, [-x, -y, z, w]), (unreal, [-z, x, -y, w])):
+        np.testing.assert_allclose(
+            rnp.quat_to_matrix(np.array(q_engine)), basis @ r @ basis.T, atol=1e-9
+        )

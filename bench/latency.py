@@ -1,0 +1,188 @@
+"""Service latency: a REAL server on loopback, N sessions (1, 2, 4, 8) each replaying the demo
+recording at device rate (90 Hz, with pacing jitter) through a fake HID hub read by the real HID
+driver, one binary subscriber per session, default settings.
+
+Per stage (from each frame's timestamps): assemble (t_capture → t_assembled), queue (→ model
+start), model (→ model end), publish (→ t_publish, the send); end to end t_capture → t_publish and
+→ client receive. Median and p99 in ms; frames dropped (model backlog + subscriber queues), frames
+received per session per second; server CPU use (cores busy, from /proc). Prints one JSON object.
+
+    .venv/bin/python bench/latency.py [--sessions 1 2 4 8] [--seconds 12] [--warmup 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.client import PoseStream, RestClient
+
+REPO = Path(__file__).resolve().parents[1]
+RECORDING = REPO / "assets" / "demo.mcap"
+MAIN = "import sys; from service.cli import main; sys.exit(main(sys.argv[1:]))"
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {"median": float("nan"), "p99": float("nan")}
+    a = np.asarray(values)
+    return {"median": round(float(np.median(a)), 2), "p99": round(float(np.percentile(a, 99)), 2)}
+
+
+async def _subscribe(url: str, stop_at: float, warm_until: float) -> dict[str, list[float]]:
+    out: dict[str, list[float]] = {
+        k: [] for k in ("assemble", "queue", "model", "publish", "total", "delivered")
+    }
+    out["seqs"] = []
+    async with PoseStream(url, format="binary", reconnect=False) as stream:
+        async for f in stream:
+            now = time.monotonic_ns()
+            if time.monotonic() >= stop_at:
+                break
+            if time.monotonic() < warm_until:
+                continue
+            out["assemble"].append((f.t_assembled_ns - f.t_capture_ns) / 1e6)
+            out["queue"].append((f.t_model_start_ns - f.t_assembled_ns) / 1e6)
+            out["model"].append((f.t_model_end_ns - f.t_model_start_ns) / 1e6)
+            out["publish"].append((f.t_publish_ns - f.t_model_end_ns) / 1e6)
+            out["total"].append((f.t_publish_ns - f.t_capture_ns) / 1e6)
+            out["delivered"].append((now - f.t_capture_ns) / 1e6)
+            out["seqs"].append(float(f.seq))
+    return out
+
+
+def _run_level(rest: RestClient, pid: int, n: int, seconds: float, warmup: float) -> dict[str, Any]:
+    ids = [
+        rest.create_session(
+            {
+                "source": f"replay+hid:{RECORDING}?loop=1&jitter_ms=3&seed={i}",
+                "scene": "simple_room",
+            }
+        )["id"]
+        for i in range(n)
+    ]
+    t_start = time.monotonic()
+    warm_until = t_start + warmup
+    stop_at = warm_until + seconds
+
+    async def main() -> list[dict[str, list[float]]]:
+        subs = [_subscribe(rest.ws_url(sid), stop_at, warm_until) for sid in ids]
+        return await asyncio.gather(*subs)
+
+    cpu0: float | None = None
+
+    async def with_cpu() -> list[dict[str, list[float]]]:
+        nonlocal cpu0
+        task = asyncio.ensure_future(main())
+        await asyncio.sleep(max(0.0, warm_until - time.monotonic()))
+        cpu0 = _cpu_s(pid)
+        return await task
+
+    results = asyncio.run(with_cpu())
+    cpu1 = _cpu_s(pid)
+    infos = [rest.session(sid) for sid in ids]
+    status = rest.request("GET", "/v1/status")
+    for sid in ids:
+        rest.delete_session(sid)
+    merged = {k: [v for r in results for v in r[k]] for k in results[0] if k != "seqs"}
+    received = [len(r["seqs"]) for r in results]
+    gaps = sum(int(np.sum(np.diff(r["seqs"]) - 1)) for r in results if len(r["seqs"]) > 1)
+    return {
+        "sessions": n,
+        "latency_ms": {k: _stats(v) for k, v in merged.items()},
+        "frames_received_per_session_per_s": round(float(np.mean(received)) / seconds, 2),
+        "frames_missing_in_streams": gaps,
+        "dropped_model_backlog": sum(i["frames"]["dropped_backlog"] for i in infos),
+        "dropped_subscriber_queues": sum(i["frames"]["dropped_subscribers"] for i in infos),
+        "batched_windows": sum(i["frames"]["batched_windows"] for i in infos),
+        "model_windows": sum(i["frames"]["model_windows"] for i in infos),
+        "source_errors": sum(sum(i["source"]["errors"].values()) for i in infos),
+        "server_cpu_cores": round((cpu1 - (cpu0 or cpu1)) / seconds, 2),
+        "worker_forward_passes_total": status["worker"]["forward_passes"],
+    }
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--sessions", type=int, nargs="+", default=[1, 2, 4, 8])
+    p.add_argument("--seconds", type=float, default=12.0)
+    p.add_argument("--warmup", type=float, default=4.0)
+    p.add_argument("--no-guidance", action="store_true", help="sampler guidance off (not default)")
+    args = p.parse_args()
+    port = _free_port()
+    tmp = Path(tempfile.mkdtemp(prefix="s2bench-"))
+    env = dict(os.environ, S2STREAM_DATA_DIR=str(tmp), S2STREAM_MAX_SESSIONS="16")
+    proc = subprocess.Popen(
+        [sys.executable, "-c", MAIN, "serve", "--untrained", "--port", str(port)],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    rest = RestClient(f"http://127.0.0.1:{port}")
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                rest.request("GET", "/healthz")
+                break
+            except OSError:
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise RuntimeError("server did not start") from None
+                time.sleep(0.1)
+        status = rest.request("GET", "/v1/status")
+        levels = [
+            _run_level(rest, proc.pid, n, args.seconds, args.warmup, not args.no_guidance)
+            for n in args.sessions
+        ]
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    load = os.getloadavg()
+    print(
+        json.dumps(
+            {
+                "bench": "service_latency",
+                "model": status["model"],
+                "untrained": status["untrained"],
+                "input": "demo.mcap via replay+hid (fake HID hub, real HID driver), 90 Hz, "
+                "jitter 3 ms",
+                "guidance": not args.no_guidance,
+                "seconds_per_level": args.seconds,
+                "cpu_count": os.cpu_count(),
+                "loadavg_after": [round(x, 2) for x in load],
+                "levels": levels,
+            },
+            indent=1,
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    urllib.request.getproxies = dict  # loopback only: never consult proxy settings
+    sys.exit(main())
