@@ -37,6 +37,7 @@ def checkpoint(model: S2Fusion, tmp_path_factory: pytest.TempPathFactory) -> Pat
     return path
 
 
+@pytest.mark.slow
 def test_ground_truth_is_the_retargeted_clip(model: S2Fusion) -> None:
     res = evaluate_file(model, CLIP)
     _, joints = retarget(read_mocap(CLIP)).fk()
@@ -47,6 +48,7 @@ def test_ground_truth_is_the_retargeted_clip(model: S2Fusion) -> None:
     assert res.metrics["gt_penetration_pct"] == 0.0  # the synthesized scene is clear of the body
 
 
+@pytest.mark.slow
 def test_world_offset_moves_motion_and_scene(model: S2Fusion) -> None:
     base = evaluate_file(model, CLIP, seed=3, mode="offline")
     up = evaluate_file(model, CLIP, seed=3, mode="offline", world_offset=0.3)

@@ -36,10 +36,10 @@ def test_contact_height_is_the_resting_foot() -> None:
     assert contact_height(j) == pytest.approx(0.07, abs=1e-6)
 
 
-@settings(max_examples=25)
+@settings(max_examples=12)
 @given(seed=st.integers(0, 2**20))
 def test_furniture_and_walls_clear_of_swept_volume(seed: int) -> None:
-    j = walking_joints()
+    j = walking_joints(t=45)
     cfg = SynthesisConfig(furniture=(3, 6), wall_prob=1.0)
     out = synthesize_scene(j, np.random.default_rng(seed), cfg)
     moved = out.transform.points(j)

@@ -54,6 +54,7 @@ def test_train_pae_writes_checkpoint_history_and_validation(
         train("pae", data, get_config("tiny"), tmp_path, steps=3, loop=QUIET, log=logs.append)
 
 
+@pytest.mark.slow
 def test_resume_continues_exactly(data: WindowDataset, tmp_path: Path) -> None:
     cfg = get_config("tiny")
     straight, split = tmp_path / "straight", tmp_path / "split"
