@@ -3,9 +3,9 @@
 Each source name is normalised: namespaces (`mixamorig:`, `a|b`) are cut, the rest is split into
 lower-case tokens at separators (space _ - .), camel-case humps and letter/digit borders, noise
 tokens (`bip01`, `joint`, `mixamorig`, ...) are dropped, and a side token (`l`, `left`, `r`,
-`right`) becomes the side. CMU's glued names (`lfemur`) get their side from a leading l/r when the
-rest is a known body word. The remaining tokens, joined, are the "core" (`LeftUpLeg` -> left,
-`upleg`; `Bip01 L Thigh` -> left, `thigh`).
+`right`) becomes the side. Glued names (CMU's `lfemur`, `leftelbow`) get their side from a leading
+l/r/left/right when the rest is a known body word. The remaining tokens, joined, are the "core"
+(`LeftUpLeg` -> left, `upleg`; `Bip01 L Thigh` -> left, `thigh`).
 
 Each SMPL joint has an ordered synonym list of cores. Matching is a greedy one-to-one assignment by
 rank (position in the list; user synonyms rank first), so conflicting conventions resolve
@@ -85,8 +85,10 @@ def normalize_name(name: str) -> tuple[str | None, str]:
             continue
         core_tokens.append(tok)
     core = "".join(core_tokens)
-    if side is None and len(core) > 1 and core[0] in "lr" and core[1:] in _SIDED_WORDS:
-        side, core = ("left" if core[0] == "l" else "right"), core[1:]
+    if side is None:  # glued side prefix: lfemur, leftelbow, rightknee
+        for prefix in ("left", "right", "l", "r"):
+            if core.startswith(prefix) and core[len(prefix) :] in _SIDED_WORDS:
+                return _SIDE_TOKENS[prefix], core[len(prefix) :]
     return side, core
 
 

@@ -238,6 +238,8 @@ def test_spellings_of_one_joint_normalise_alike(side, word, style, spelling, nam
 
 def test_cmu_glued_side_only_before_known_words() -> None:
     assert normalize_name("lfemur") == ("left", "femur")
+    assert normalize_name("leftelbow") == ("left", "elbow")
+    assert normalize_name("RIGHTKNEE") == ("right", "knee")
     assert normalize_name("rhipjoint") == (None, "rhipjoint")
     assert normalize_name("lowerback") == (None, "lowerback")
     assert normalize_name("joint_Root") == (None, "root")
