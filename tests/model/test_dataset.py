@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from model.dataset import (
 )
 from model.rotations import rot6d_to_matrix
 from model.scene_synthesis import contact_height
+from model.signals import heading_yaw
 from model.skeleton import NUM_JOINTS, forward_kinematics, load_body
 
 CMU = Path(__file__).resolve().parents[2] / "assets" / "cmu"
@@ -121,8 +123,9 @@ def test_short_clip_window_is_padded_and_masked(cache: MotionCache) -> None:
     assert (~b.mask[0, : 120 - n]).all() and b.mask[0, 120 - n :].all()
 
 
-def test_batch_is_consistent_in_the_window_frame(cache: MotionCache) -> None:
-    cfg = get_config("tiny")
+@pytest.mark.parametrize("remove_yaw", [False, True])
+def test_batch_is_consistent_in_the_window_frame(cache: MotionCache, remove_yaw: bool) -> None:
+    cfg = dataclasses.replace(get_config("tiny"), remove_yaw=remove_yaw)
     ds = WindowDataset(cache, cfg, val_fraction=0.0, stride=4)
     b = ds.sample("train", 6, np.random.default_rng(1))
     assert b.features.shape == (6, 16, 54) and b.motion.shape == (6, 16, 132)
@@ -137,8 +140,10 @@ def test_batch_is_consistent_in_the_window_frame(cache: MotionCache) -> None:
     # Motion (local 6D, joint 0 global) + root reproduce the target joints by FK.
     local = rot6d_to_matrix(b.motion.reshape(6, 16, NUM_JOINTS, 6))
     offsets = torch.tensor(load_body().offsets, dtype=torch.float32)
-    _, fk = forward_kinematics(local, b.root, offsets)
+    g_rot, fk = forward_kinematics(local, b.root, offsets)
     assert torch.allclose(fk, b.joints, atol=1e-4)
+    if remove_yaw:  # the head faces +Z at the window's first frame
+        assert torch.allclose(heading_yaw(g_rot[:, 0, 15]), torch.zeros(6), atol=1e-4)
 
 
 def test_world_offset_moves_floor_and_body_together(cache: MotionCache) -> None:
