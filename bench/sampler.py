@@ -34,6 +34,7 @@ from model.signals import normalize_window, tracker_features
 STEPS = (1, 2, 5, 10, 20)
 THREADS = (1, 2)
 MATMUL_N = 2048
+MATMUL_LOCAL_N = 1024  # the per-case reference: shorter, still at the BLAS plateau
 
 
 def _timed(fn: Callable[[], object], reps: int, warmup: int = 1) -> list[float]:
@@ -54,10 +55,10 @@ def _stats(ms: list[float]) -> dict[str, float]:
     }
 
 
-def matmul_gflops(reps: int = 5) -> float:
-    a, b = torch.randn(MATMUL_N, MATMUL_N), torch.randn(MATMUL_N, MATMUL_N)
+def matmul_gflops(n: int = MATMUL_N, reps: int = 5) -> float:
+    a, b = torch.randn(n, n), torch.randn(n, n)
     ms = statistics.median(_timed(lambda: a @ b, reps, warmup=2))
-    return 2 * MATMUL_N**3 / (ms * 1e-3) / 1e9
+    return 2 * n**3 / (ms * 1e-3) / 1e9
 
 
 def walking_trackers(t: int) -> tuple[np.ndarray, np.ndarray]:
@@ -124,6 +125,8 @@ def bench_config(name: str, reps: int, scene: Scene, peak: dict[int, float]) -> 
         with torch.no_grad():
             scene_ms[str(threads)] = _stats(_timed(lambda: model.encode_scene(points), 3))
         for steps, guided in cases:
+            # The machine is shared: the matmul reference is re-timed beside every case.
+            local_peak = matmul_gflops(MATMUL_LOCAL_N, reps=3)
             ms = _timed(window(steps, guided), reps)
             achieved = gflop[(steps, guided)] / (statistics.median(ms) * 1e-3)
             rows.append(
@@ -134,7 +137,9 @@ def bench_config(name: str, reps: int, scene: Scene, peak: dict[int, float]) -> 
                     **_stats(ms),
                     "gflop": round(gflop[(steps, guided)], 4),
                     "achieved_gflops": round(achieved, 2),
-                    "fraction_of_matmul": round(achieved / peak[threads], 4),
+                    "matmul_gflops_beside": round(local_peak, 2),
+                    "fraction_of_matmul": round(achieved / local_peak, 4),
+                    "fraction_of_matmul_start": round(achieved / peak[threads], 4),
                 }
             )
     params = sum(p.numel() for p in model.parameters())
