@@ -383,14 +383,15 @@ class WindowDataset:
     def _world(
         self, joints: np.ndarray, rng: np.random.Generator, with_scene: bool, augment: bool
     ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray] | None]:
-        """Per window: world yaw, vertical offset, and (with scenes) the crop in the moved world
-        (not yet normalised: the window origin is subtracted by the caller)."""
+        """Per window: world yaw, vertical offset (with scenes only), and the scene crop in the
+        moved world (not yet normalised: the caller subtracts the window origin)."""
         b = len(joints)
         synth = self.synthesis if augment else SynthesisConfig(world_offset=0.0, random_yaw=False)
         if not with_scene:
+            # No vertical offset without a scene: nothing would tell the model where the floor
+            # went, and the service's calibrated world keeps the floor where it was captured.
             yaw = rng.uniform(-np.pi, np.pi, b) if synth.random_yaw else np.zeros(b)
-            dy = rng.uniform(-synth.world_offset, synth.world_offset, b)
-            return yaw, dy, None
+            return yaw, np.zeros(b), None
         sc = self.cfg.scene
         yaw, dy, points = np.zeros(b), np.zeros(b), []
         for i in range(b):

@@ -158,6 +158,12 @@ def test_world_offset_moves_floor_and_body_together(cache: MotionCache) -> None:
         gaps.append(foot - floor)
     assert np.ptp(heights) > 0.2  # the world moved vertically from window to window...
     assert np.abs(gaps).max() < 0.02  # ...and the floor moved with the body
+    # Without a scene there is no vertical offset (the floor could not be read).
+    clips, starts = ds.train.clip[:4], ds.train.start[:4]
+    turned = ds.batch(clips, starts, np.random.default_rng(3), scene=False)
+    plain = ds.batch(clips, starts, np.random.default_rng(3), scene=False, augment=False)
+    assert torch.allclose(turned.joints[..., 1], plain.joints[..., 1], atol=1e-5)
+    assert not torch.allclose(turned.features, plain.features, atol=1e-3)  # yaw did change
 
 
 def test_real_bandai_clips_are_labelled_and_split_by_stratum(
