@@ -178,3 +178,12 @@ def test_signed_distance_on_a_large_mesh() -> None:
     assert sd is not None
     assert sd[0] == pytest.approx(1.0, abs=0.01) and sd[1] == pytest.approx(0.5, abs=0.01)
     assert sd[2] == pytest.approx(-1.0, abs=0.01)
+
+
+def test_shared_habitat_stage_is_y_up(shared_data: Path) -> None:
+    stage = load_scene(shared_data / "scenes/habitat-test-assets/stage_floor1.glb", n_points=20_000)
+    lo, hi = stage.bounds
+    assert hi[0] - lo[0] == pytest.approx(20.0, abs=0.1)
+    assert hi[2] - lo[2] == pytest.approx(20.0, abs=0.1)
+    assert hi[1] - lo[1] < 2.0  # a terrain, not a wall: Y is already up
+    assert abs(stage.floor_height) < 0.05
