@@ -27,16 +27,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--asf", type=Path, default=None, help="ASF skeleton for .amc files")
     p.add_argument(
-        "--scene", type=Path, default=None, help="scene mesh or point cloud (glb/obj/ply/npz)"
+        "--scene",
+        type=Path,
+        default=None,
+        help="scene mesh or point cloud (glb/obj/ply/npz), in the motion's world frame "
+        "(default: ground plane + seeded furniture synthesized around each motion)",
     )
     p.add_argument("--up-axis", choices=("y", "z"), default="y", help="the scene file's up axis")
     p.add_argument(
         "--checkpoint",
         type=Path,
         default=None,
-        help=f"model checkpoint (default: the shipped {DEFAULT_CHECKPOINT.name})",
+        help="model checkpoint (default: the shipped checkpoints/s2fusion.pt)",
     )
-    p.add_argument("--mode", choices=("streaming", "offline"), default="streaming")
+    p.add_argument(
+        "--mode",
+        choices=("streaming", "offline"),
+        default="streaming",
+        help="streaming: the service's sampler (publish every config stride frames, published "
+        "frames kept by inpainting); offline: the same sampler, one pass per window of N frames",
+    )
     p.add_argument("--out", type=Path, required=True, help="metrics JSON to write")
     p.add_argument(
         "--save-predictions", type=Path, default=None, metavar="NPZ", help="predictions .npz"
