@@ -23,7 +23,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -341,6 +341,8 @@ class WindowDataset:
         scene: bool | None = None,
         augment: bool = True,
     ) -> Batch:
+        """The windows starting at `starts` of `clips`, in the window frame. augment=False keeps
+        the captured world (no yaw, no offset; the scene still gets seeded furniture)."""
         cfg = self.cfg
         n = cfg.window
         with_scene = cfg.use_scene if scene is None else scene
@@ -386,7 +388,11 @@ class WindowDataset:
         """Per window: world yaw, vertical offset (with scenes only), and the scene crop in the
         moved world (not yet normalised: the caller subtracts the window origin)."""
         b = len(joints)
-        synth = self.synthesis if augment else SynthesisConfig(world_offset=0.0, random_yaw=False)
+        synth = (
+            self.synthesis
+            if augment
+            else replace(self.synthesis, world_offset=0.0, random_yaw=False)
+        )
         if not with_scene:
             # No vertical offset without a scene: nothing would tell the model where the floor
             # went, and the service's calibrated world keeps the floor where it was captured.
