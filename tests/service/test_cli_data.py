@@ -8,7 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from model import rotations_np as rot
 from model.data.clip import SmplClip
+from model.skeleton import forward_kinematics_np
 from service.cli import main
 
 ASSETS = Path(__file__).resolve().parents[2] / "assets" / "cmu"
@@ -91,3 +93,18 @@ def test_help_lists_every_option(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as done:
         main(["data", "convert", str(AMC), "--out", "a.npz", "--normalize-height", "-1"])
     assert done.value.code == 2 and "height must be positive" in capsys.readouterr().err
+
+
+def test_convert_fk_round_trip_on_an_smpl_bvh(tmp_path: Path) -> None:
+    """`data convert` of a BVH of the SMPL skeleton: the saved joints are the file's (1e-5 m)."""
+    from tests.model.data.test_retarget import BODY, write_smpl_bvh
+
+    rng = np.random.default_rng(11)
+    euler = rng.uniform(-60, 60, size=(12, 22, 3))
+    root = rng.normal(size=(12, 3)) + np.array([0.0, 0.9, 0.0])
+    bvh, out = tmp_path / "smpl.bvh", tmp_path / "smpl.npz"
+    write_smpl_bvh(bvh, euler, root)
+    assert main(["data", "convert", str(bvh), "--units", "m", "--out", str(out)]) == 0
+    _, expected = forward_kinematics_np(rot.euler_to_matrix(euler, "ZXY"), root, BODY.offsets)
+    with np.load(out) as z:
+        assert np.abs(z["joints"] - expected).max() < 1e-5
