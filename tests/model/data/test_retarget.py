@@ -65,26 +65,72 @@ BANDAI_OF_SMPL = {  # Bandai name -> the SMPL joint it stands on (no spine2: int
 }  # fmt: skip
 
 
-def bandai_like(frames: int, seed: int, scale: float = 1.15) -> tuple[MocapClip, np.ndarray]:
-    """A Bandai-named source: joint_Root above Hips, two spine joints, bigger bones, and local
-    axes that are not world axes (offsets expressed in frames turned by a random constant)."""
+def rig_like(
+    mapping: dict[str, int],
+    frames: int,
+    seed: int,
+    scale: float = 1.15,
+    root: str = "joint_Root",
+    parent_of: dict[str, str] | None = None,
+) -> tuple[MocapClip, np.ndarray]:
+    """A source rig on a subset of SMPL joints (mapping: its name -> SMPL joint), a root above
+    them, bigger bones, and local axes that are not world axes (offsets in frames turned by a
+    random constant). Parents follow SMPL's unless `parent_of` says otherwise."""
     rng = np.random.default_rng(seed)
     g, p = smpl_motion(frames, seed, scale)
-    names = ["joint_Root", *BANDAI_OF_SMPL]
-    smpl_idx = list(BANDAI_OF_SMPL.values())
+    names = [root, *mapping]
+    smpl_idx = list(mapping.values())
     parents = [-1]
-    for j in smpl_idx:
+    for name, j in mapping.items():
         a = PARENTS[j]
         while a >= 0 and a not in smpl_idx:
             a = PARENTS[a]
         parents.append(1 + smpl_idx.index(a) if a >= 0 else 0)
+        if parent_of and name in parent_of:
+            parents[-1] = names.index(parent_of[name])
     turn = rot.axis_angle_to_matrix(rng.normal(size=(len(names), 3)) * 2.0)
     pos = np.concatenate([p[:, :1] * np.array([1.0, 0.0, 1.0]), p[:, smpl_idx]], 1)
     glob = np.concatenate([g[:, :1], g[:, smpl_idx]], 1) @ turn
     offsets = np.zeros((len(names), 3))
     for i in range(1, len(names)):  # the rest offsets as a BVH would store them: in local axes
         offsets[i] = turn[parents[i]].T @ (pos[0, i] - pos[0, parents[i]])
-    return MocapClip("bandai", names, parents, offsets, pos, glob, 30.0, "bvh", "cm"), p
+    return MocapClip("rig", names, parents, offsets, pos, glob, 30.0, "bvh", "cm"), p
+
+
+def bandai_like(frames: int, seed: int, scale: float = 1.15) -> tuple[MocapClip, np.ndarray]:
+    """A Bandai-named source: joint_Root above Hips, two spine joints."""
+    return rig_like(BANDAI_OF_SMPL, frames, seed, scale)
+
+
+BIPED_OF_SMPL = {
+    "Bip01 Pelvis": 0, "Bip01 Spine": 3, "Bip01 Spine1": 6, "Bip01 Neck": 12, "Bip01 Head": 15,
+    **{f"Bip01 {s} {n}": j for s, off in (("L", 0), ("R", 1)) for n, j in (
+        ("Thigh", 1 + off), ("Calf", 4 + off), ("Foot", 7 + off), ("Toe0", 10 + off),
+        ("Clavicle", 13 + off), ("UpperArm", 16 + off), ("Forearm", 18 + off),
+        ("Hand", 20 + off))},
+}  # fmt: skip
+
+
+def test_biped_rig_with_clavicles_on_the_neck() -> None:
+    """3ds Max Biped: no spine3 joint (arms branch at the neck): spine3 is interpolated, and every
+    limb bone still matches; the head and hands keep one constant offset."""
+    clip, _ = rig_like(
+        BIPED_OF_SMPL, 40, seed=9, root="Bip01",
+        parent_of={"Bip01 L Clavicle": "Bip01 Neck", "Bip01 R Clavicle": "Bip01 Neck"},
+    )  # fmt: skip
+    out = retarget(clip)
+    assert out.meta["map.spine3"] == "<between spine2 and neck>"
+    g_out, p_out = out.fk()
+    src = {name: clip.global_positions[:, i] for i, name in enumerate(clip.joint_names)}
+    for a, b, sa, sb in [("Bip01 L Thigh", "Bip01 L Calf", 1, 4), ("Bip01 R Calf", "Bip01 R Foot",
+                         5, 8), ("Bip01 L UpperArm", "Bip01 L Forearm", 16, 18),
+                         ("Bip01 R Forearm", "Bip01 R Hand", 19, 21), ("Bip01 Neck", "Bip01 Head",
+                         12, 15)]:  # fmt: skip
+        cos = (unit(src[b] - src[a]) * unit(p_out[:, sb] - p_out[:, sa])).sum(-1)
+        assert np.all(cos > 1 - 1e-12), (a, b)
+    for name, j in (("Bip01 Head", 15), ("Bip01 L Hand", 20), ("Bip01 R Hand", 21)):
+        r_src = clip.global_rotations[:, clip.joint_names.index(name)]
+        assert offset_spread_deg(r_src, g_out[:, j]) < 1e-6
 
 
 def test_bandai_like_source_with_non_t_pose_axes() -> None:
