@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import gzip
+import itertools
 import json
 import re
 import sys
@@ -48,14 +49,16 @@ NOT_STANDING = ("lie", "lying", "crawl", "roll", "sit", "floor", "getup", "kneel
 # SMPL joint -> source joint, per skeleton family (hard-coded on purpose: independent of naming.py).
 SOURCE_JOINTS = {
     "bandai": {
-        "pelvis": "Hips", "neck": "Neck", "head": "Head",
+        "pelvis": "Hips", "neck": "Neck", "head": "Head", "spine3": "Chest",
         **{f"{s}_{j}": f"{b}_{s[0].upper()}" for s in ("left", "right") for j, b in (
+            ("collar", "Shoulder"),
             ("hip", "UpperLeg"), ("knee", "LowerLeg"), ("ankle", "Foot"),
             ("shoulder", "UpperArm"), ("elbow", "LowerArm"), ("wrist", "Hand"))},
     },
     "cmu": {
-        "pelvis": "root", "neck": "lowerneck", "head": "head",
+        "pelvis": "root", "neck": "lowerneck", "head": "head", "spine3": "thorax",
         **{f"{s}_{j}": f"{s[0]}{b}" for s in ("left", "right") for j, b in (
+            ("collar", "clavicle"),
             ("hip", "femur"), ("knee", "tibia"), ("ankle", "foot"),
             ("shoulder", "humerus"), ("elbow", "radius"), ("wrist", "wrist"))},
     },
@@ -65,7 +68,9 @@ BONES = [(f"{s}_{a}", f"{s}_{b}") for s in ("left", "right")
                       ("elbow", "wrist"))] + [("neck", "head")]  # fmt: skip
 TRACKERS = ("head", "left_wrist", "right_wrist")
 APART_M = 0.10
-SIDE_KEYS = [f"{j}_{k}" for j in ("wrist", "ankle") for k in ("nearest", "pairwise", "apart")]
+SIDE_KEYS = [
+    f"{j}_{k}" for j in ("wrist", "ankle") for k in ("nearest", "pairwise", "apart", "per_bone")
+]
 
 
 # --- minimal independent readers: source joint positions (m) and rotations per frame -----------
@@ -251,10 +256,15 @@ def evaluate_clip(job: tuple[str, str, str | None]) -> dict[str, Any]:
         s_len = sum(np.linalg.norm(sp[b] - sp[a], axis=-1).mean() for a, b in length)
         m_len = sum(np.linalg.norm(smpl[b] - smpl[a], axis=-1).mean() for a, b in length)
         rel = {k: (sp[k] - sp["pelvis"]) * (m_len / s_len) + smpl["pelvis"] for k in sp}
+        per_bone = _per_bone_scaled(sp, smpl)
         side: dict[str, np.ndarray] = {}
         for j in ("wrist", "ankle"):
             ql, qr, sl, sr_ = (smpl[f"left_{j}"], smpl[f"right_{j}"], rel[f"left_{j}"],
                                rel[f"right_{j}"])  # fmt: skip
+            bl, br = per_bone[f"left_{j}"], per_bone[f"right_{j}"]
+            side[f"{j}_per_bone"] = (
+                np.linalg.norm(ql - bl, axis=-1) < np.linalg.norm(ql - br, axis=-1)
+            ) & (np.linalg.norm(qr - br, axis=-1) < np.linalg.norm(qr - bl, axis=-1))
             pairs = [
                 (a, qa, b, sb)
                 for a, qa in (("l", ql), ("r", qr))
@@ -280,6 +290,31 @@ def evaluate_clip(job: tuple[str, str, str | None]) -> dict[str, Any]:
         }  # fmt: skip
     except Exception as exc:  # a failing clip is reported, not fatal to the report
         return {"dataset": dataset, "clip": path.name, "ok": False, "error": repr(exc)[:300]}
+
+
+def _per_bone_scaled(
+    sp: dict[str, np.ndarray], smpl: dict[str, np.ndarray]
+) -> dict[str, np.ndarray]:
+    """Source limbs rebuilt with the SMPL body's segment lengths, from the SMPL pelvis.
+
+    Each source segment (pelvis->hip->knee->ankle, pelvis->chest->collar->shoulder->elbow->wrist)
+    keeps the source's direction and takes the SMPL segment's mean length, so proportions (35 cm vs
+    24 cm shoulders, CMU's longer legs) no longer decide which side is nearer; a swapped side still
+    does. Collars that start at one point on both sides (CMU's clavicles) carry no side: skipped.
+    """
+    out = {"pelvis": smpl["pelvis"]}
+    gap = np.linalg.norm(sp["left_collar"] - sp["right_collar"], axis=-1).mean()
+    limb = (
+        ("collar", "shoulder", "elbow", "wrist") if gap >= 0.02 else ("shoulder", "elbow", "wrist")
+    )
+    for s in ("left", "right"):
+        legs = ["pelvis", f"{s}_hip", f"{s}_knee", f"{s}_ankle"]
+        arms = ["pelvis", "spine3"] + [f"{s}_{c}" for c in limb]
+        for names in (legs, arms):
+            for a, b in itertools.pairwise(names):
+                length = np.linalg.norm(smpl[b] - smpl[a], axis=-1).mean()
+                out[b] = out[a] + _unit(sp[b] - sp[a]) * length
+    return out
 
 
 # --- driver ------------------------------------------------------------------------------------
@@ -333,6 +368,9 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
             "failures": [{"clip": r["clip"], "error": r["error"]} for r in rs if not r["ok"]][:10],
             "bone_angle_deg": _stats(angles.reshape(-1)), "bone_angle_deg_by_bone": per_bone,
             "side_ok_frac": _frac(side["wrist_nearest"] & side["ankle_nearest"]) if ok else None,
+            "side_ok_frac_per_bone": _frac(side["wrist_per_bone"] & side["ankle_per_bone"])
+            if ok
+            else None,
             "side_ok_frac_pairwise": _frac(side["wrist_pairwise"] & side["ankle_pairwise"])
                                      if ok else None,
             "side_by_joint": {j: {
