@@ -38,9 +38,15 @@ def motion_to_joints(motion: Tensor, head_pos: Tensor, offsets: Tensor) -> tuple
 def penetration_loss(joints: Tensor, scene_points: Tensor, k: int, radius: float) -> Tensor:
     """Eq. 12 for joints (B, N, 22, 3) against scene points (B, P, 3), summed over the batch."""
     j = joints[..., list(CONTACT_JOINTS), :].flatten(1, 2)  # (B, N*4, 3)
-    dist = torch.cdist(j, scene_points)  # (B, N*4, P)
-    nearest = dist.topk(min(k, scene_points.shape[1]), dim=-1, largest=False).values
-    return (radius - nearest).clamp_min(0.0).sum()
+    k = min(k, scene_points.shape[1])
+    # Which points are the k nearest is piecewise constant in the joints: pick them without
+    # autograd (cdist's backward is costly), then differentiate only the k distances per joint.
+    with torch.no_grad():
+        idx = torch.cdist(j, scene_points).topk(k, dim=-1, largest=False).indices  # (B, M, k)
+    rows = torch.arange(j.shape[0], device=j.device)[:, None, None]
+    nearest = scene_points[rows, idx]  # (B, M, k, 3)
+    dist = (j[:, :, None, :] - nearest).square().sum(-1).clamp_min(1e-12).sqrt()
+    return (radius - dist).clamp_min(0.0).sum()
 
 
 def lower_body_signal(g_rot: Tensor, joints: Tensor, fps: float) -> Tensor:
