@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import socket
@@ -59,28 +60,35 @@ async def _subscribe(url: str, stop_at: float, warm_until: float) -> dict[str, l
     }
     out["seqs"] = []
     async with PoseStream(url, format="binary", reconnect=False) as stream:
-        async for f in stream:
-            now = time.monotonic_ns()
-            if time.monotonic() >= stop_at:
-                break
-            if time.monotonic() < warm_until:
-                continue
-            out["assemble"].append((f.t_assembled_ns - f.t_capture_ns) / 1e6)
-            out["queue"].append((f.t_model_start_ns - f.t_assembled_ns) / 1e6)
-            out["model"].append((f.t_model_end_ns - f.t_model_start_ns) / 1e6)
-            out["publish"].append((f.t_publish_ns - f.t_model_end_ns) / 1e6)
-            out["total"].append((f.t_publish_ns - f.t_capture_ns) / 1e6)
-            out["delivered"].append((now - f.t_capture_ns) / 1e6)
-            out["seqs"].append(float(f.seq))
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(stop_at - time.monotonic()):
+                await _receive(stream, warm_until, out)
     return out
 
 
-def _run_level(rest: RestClient, pid: int, n: int, seconds: float, warmup: float) -> dict[str, Any]:
+async def _receive(stream: PoseStream, warm_until: float, out: dict[str, list[float]]) -> None:
+    async for f in stream:
+        now = time.monotonic_ns()
+        if time.monotonic() < warm_until:
+            continue
+        out["assemble"].append((f.t_assembled_ns - f.t_capture_ns) / 1e6)
+        out["queue"].append((f.t_model_start_ns - f.t_assembled_ns) / 1e6)
+        out["model"].append((f.t_model_end_ns - f.t_model_start_ns) / 1e6)
+        out["publish"].append((f.t_publish_ns - f.t_model_end_ns) / 1e6)
+        out["total"].append((f.t_publish_ns - f.t_capture_ns) / 1e6)
+        out["delivered"].append((now - f.t_capture_ns) / 1e6)
+        out["seqs"].append(float(f.seq))
+
+
+def _run_level(
+    rest: RestClient, pid: int, n: int, seconds: float, warmup: float, guidance: bool
+) -> dict[str, Any]:
     ids = [
         rest.create_session(
             {
                 "source": f"replay+hid:{RECORDING}?loop=1&jitter_ms=3&seed={i}",
                 "scene": "simple_room",
+                "sampler": {"guidance": guidance},
             }
         )["id"]
         for i in range(n)
@@ -93,17 +101,17 @@ def _run_level(rest: RestClient, pid: int, n: int, seconds: float, warmup: float
         subs = [_subscribe(rest.ws_url(sid), stop_at, warm_until) for sid in ids]
         return await asyncio.gather(*subs)
 
-    cpu0: float | None = None
+    cpu: list[tuple[float, float]] = []  # (wall, server cpu seconds) at warm-up end and stop
 
     async def with_cpu() -> list[dict[str, list[float]]]:
-        nonlocal cpu0
         task = asyncio.ensure_future(main())
-        await asyncio.sleep(max(0.0, warm_until - time.monotonic()))
-        cpu0 = _cpu_s(pid)
+        for t in (warm_until, stop_at):
+            await asyncio.sleep(max(0.0, t - time.monotonic()))
+            cpu.append((time.monotonic(), _cpu_s(pid)))
         return await task
 
     results = asyncio.run(with_cpu())
-    cpu1 = _cpu_s(pid)
+    (w0, c0), (w1, c1) = cpu
     infos = [rest.session(sid) for sid in ids]
     status = rest.request("GET", "/v1/status")
     for sid in ids:
@@ -115,13 +123,16 @@ def _run_level(rest: RestClient, pid: int, n: int, seconds: float, warmup: float
         "sessions": n,
         "latency_ms": {k: _stats(v) for k, v in merged.items()},
         "frames_received_per_session_per_s": round(float(np.mean(received)) / seconds, 2),
+        "frames_assembled_per_session": round(
+            float(np.mean([i["frames"]["assembled"] for i in infos])), 1
+        ),
         "frames_missing_in_streams": gaps,
         "dropped_model_backlog": sum(i["frames"]["dropped_backlog"] for i in infos),
         "dropped_subscriber_queues": sum(i["frames"]["dropped_subscribers"] for i in infos),
         "batched_windows": sum(i["frames"]["batched_windows"] for i in infos),
         "model_windows": sum(i["frames"]["model_windows"] for i in infos),
         "source_errors": sum(sum(i["source"]["errors"].values()) for i in infos),
-        "server_cpu_cores": round((cpu1 - (cpu0 or cpu1)) / seconds, 2),
+        "server_cpu_cores": round((c1 - c0) / (w1 - w0), 2),
         "worker_forward_passes_total": status["worker"]["forward_passes"],
     }
 

@@ -13,7 +13,7 @@ from starlette.middleware.base import BaseHTTPMiddleware, RequestResponseEndpoin
 from service import __version__, errors
 from service.core.config import Settings
 from service.manager import SessionManager
-from service.routers import calibration, health, recordings, scenes, sessions, ws
+from service.routers import calibration, devices, health, recordings, scenes, sessions, ws
 
 UPLOAD_PATHS = ("/v1/scenes",)
 
@@ -60,7 +60,7 @@ def create_app(
     app.state.streams = streams
     app.add_middleware(BodyLimit, limit=settings.max_request_bytes)
     errors.install(app)
-    for module in (health, sessions, scenes, recordings, calibration, ws):
+    for module in (health, sessions, scenes, recordings, calibration, devices, ws):
         app.include_router(module.router)
     return app
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 from drivers.calibration import Calibration
@@ -37,11 +38,17 @@ class SessionManager:
         self.scenes = SceneStore(settings.scenes_dir, n_points=settings.scene_points)
         self.worker = ModelWorker(max_backlog=settings.max_model_backlog)
         self.sessions: dict[str, Session] = {}
-        self._inject = dict(source_inject or {})
+        self.source_inject = dict(source_inject or {})
         self.started = False
 
     async def start(self) -> None:
         """Load the default model and the built-in scenes (off the loop), start the worker."""
+        # Device sources block in reads on `asyncio.to_thread`; the default pool (cores + 4
+        # threads) would starve sessions beyond it, so size it for every session's reader.
+        workers = 8 + 2 * self.settings.max_sessions
+        asyncio.get_running_loop().set_default_executor(
+            ThreadPoolExecutor(max_workers=workers, thread_name_prefix="s2-io")
+        )
         await asyncio.to_thread(self.models.default)
         await asyncio.to_thread(self.scenes.builtin)
         self.worker.start()
@@ -109,7 +116,7 @@ class SessionManager:
         """Test doubles below our code (a fake hidapi module, a pyusb backend) for this scheme."""
         scheme = url.partition(":")[0].lower()
         wanted = {"hid": "hid_module", "usb": "usb_backend"}.get(scheme)
-        return {wanted: self._inject[wanted]} if wanted in self._inject else {}
+        return {wanted: self.source_inject[wanted]} if wanted in self.source_inject else {}
 
     async def delete(self, session_id: str) -> None:
         session = self.get(session_id)

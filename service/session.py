@@ -174,10 +174,13 @@ class Session:
     async def _run(self) -> None:
         try:
             await self._open_with_retry()
-            replay_recorded = isinstance(self.source, ReplaySource) and self.source.clock == (
-                "recorded"
-            )
-            inputs = self.source.inputs() if replay_recorded else self._samples()  # type: ignore[attr-defined]
+            source = self.source
+            # A recorded-clock replay brings its own assembler ticks; live sources get ticks.
+            replay_recorded = isinstance(source, ReplaySource) and source.clock == "recorded"
+            inputs: AsyncIterator[TrackerSample | Tick] = (
+                source.inputs() if isinstance(source, ReplaySource) and replay_recorded
+                else self._samples()
+            )  # fmt: skip
             await pump(
                 self._calibrated(inputs),
                 self.assembler,

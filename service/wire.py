@@ -51,7 +51,6 @@ class FrameFlag(enum.IntFlag):
     UNTRAINED = 1  # produced by random weights (development only)
     HELD = 2  # a tracker was held over a short gap
     RESUMED = 4  # first frame after the stream restarted (tracking regained, session reset)
-    DEGRADED = 8  # the session's source reported a fault while this frame was made
 
 
 @dataclass(frozen=True)

@@ -152,7 +152,12 @@ class ModelWorker:
                     if self._due(job):
                         work.append((job, list(job.inbox)))
                         job.inbox.clear()
-            self._run(work)
+            try:
+                self._run(work)
+            except Exception as exc:  # never let one bad batch stop the thread for everyone
+                log.exception("model worker step failed")
+                for job, _ in work:
+                    self._fail(job, exc)
 
     def _run(self, work: list[tuple[ModelJob, list[tuple[AssembledFrame, int | None]]]]) -> None:
         groups: dict[tuple[int, int | None, bool], list[tuple[ModelJob, WindowRequest]]]

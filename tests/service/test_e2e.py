@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import Server
+from service_server import Server
 
 from model.skeleton import JOINT_NAMES, PARENTS
 from service.client import PoseStream, ServiceError
@@ -82,8 +82,8 @@ def test_streamed_body_matches_the_recordings_ground_truth(
             "no checkpoint shipped in checkpoints/ yet: the MPJPE bound needs its model card"
         )
     bound_mm = 1.5 * _validation_mpjpe_mm(ckpt)
-    from conftest import start_server
     from service_recording import ground_truth_joints
+    from service_server import start_server
 
     srv = start_server(tmp_path, "--checkpoint", str(ckpt))
     try:

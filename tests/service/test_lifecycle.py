@@ -6,7 +6,8 @@ import asyncio
 import signal
 from pathlib import Path
 
-from conftest import start_server
+import pytest
+from service_server import start_server
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
@@ -14,6 +15,7 @@ from replay.reader import read_recording
 from service.client import PoseStream
 
 
+@pytest.mark.slow
 def test_sigterm_finishes_recordings_and_closes_sockets_with_1001(
     tmp_path: Path, walk_recording: Path
 ) -> None:

@@ -183,3 +183,16 @@ def test_worker_batches_due_sessions_into_one_pass_and_isolates_failures() -> No
     assert [f.t_capture_app_ns for f in out["b"]] == [1000 + k for k in range(stride)]
     assert all(f.t_model_start_ns <= f.t_model_end_ns for f in out["b"])
     assert errors and "NaN" in errors[0] and bad.failed is not None and out["bad"] == []
+
+
+def test_devices_route_lists_the_fake_hub_with_a_url(
+    tmp_path: Path, hub: tuple[FakeHidApi, FakeHidDevice, FakeHidDevice]
+) -> None:
+    api, _, _ = hub
+    settings = Settings(untrained=True, admin_token="admin-token-1", data_dir=tmp_path)
+    with TestClient(create_app(settings, source_inject={"hid_module": api})) as client:
+        assert client.get("/v1/devices").status_code == 401
+        body = client.get("/v1/devices", headers=H).json()
+    hid = [d for d in body["devices"] if d["kind"] == "hid"]
+    assert {d["serial"] for d in hid} == {"A", "B"}
+    assert all(d["url"].startswith("hid://1209:0007") and d["profile"] for d in hid)

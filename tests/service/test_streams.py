@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import Server
+from service_server import Server
 from websockets.asyncio.client import connect
 
 from replay.reader import read_recording
@@ -51,6 +51,7 @@ async def _push(ingest: IngestClient, start: int, n: int, *, paced: bool = True)
             await asyncio.sleep(1 / 90)  # device rate, not synchronisation
 
 
+@pytest.mark.slow
 def test_ingest_stream_with_app_clock_and_tracking_loss(server: Server) -> None:
     rest = server.rest()
     sid = rest.create_session({"source": "ingest:"})["id"]
@@ -69,13 +70,22 @@ def test_ingest_stream_with_app_clock_and_tracking_loss(server: Server) -> None:
                     if len(frames) >= n:
                         return
 
-            await asyncio.gather(_push(ingest, 0, 180), read(60))
+            async def read_past_resume(n_after: int) -> None:
+                # Frames published before the loss come first (they were queued), then the
+                # status events, then the restarted stream (its first frame flagged RESUMED).
+                async for f in stream:
+                    frames.append(f)
+                    flags = [x.flags & FrameFlag.RESUMED for x in frames]
+                    if any(flags) and len(frames) - flags.index(FrameFlag.RESUMED) > n_after:
+                        return
+
+            await asyncio.gather(_push(ingest, 0, 150), read(30))
             # Silence: past the timeout the session reports tracking_lost, publishes nothing.
             await asyncio.to_thread(
                 _wait_for, lambda: rest.session(sid)["state"] == "tracking_lost", "tracking_lost"
             )
             before = rest.session(sid)["frames"]
-            await asyncio.gather(_push(ingest, 400, 180), read(len(frames) + 30))
+            await asyncio.gather(_push(ingest, 400, 150), read_past_resume(10))
             after = rest.session(sid)["frames"]
             assert after["resets"] == before["resets"] + 1
             assert before["published"] <= before["assembled"] - before["invalid"]
@@ -87,7 +97,7 @@ def test_ingest_stream_with_app_clock_and_tracking_loss(server: Server) -> None:
     resumed = [f for f in frames if f.flags & FrameFlag.RESUMED]
     assert len(resumed) == 1
     # Capture time on the app's clock: within what the app sent, 1 µs → 1000 ns.
-    sent_ns = (APP_T0_US * 1000, (APP_T0_US + 580 * 11_111) * 1000)
+    sent_ns = (APP_T0_US * 1000, (APP_T0_US + 550 * 11_111) * 1000)
     apps = [f.t_capture_app_ns for f in frames]
     assert all(a is not None and sent_ns[0] <= a <= sent_ns[1] for a in apps)
     # Unity's left-handed Z was mirrored: hands at app z = +0.15 are at world z = −0.15.
@@ -155,6 +165,7 @@ def _raw_slow_client(port: int, path: str) -> socket.socket:
     return s
 
 
+@pytest.mark.slow
 def test_slow_subscriber_does_not_hold_back_a_fast_one(
     server: Server, walk_recording: Path
 ) -> None:

@@ -1,0 +1,69 @@
+"""A REAL server for the tests: `s2stream serve` (uvicorn) in a subprocess."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from service.client import RestClient
+
+REPO = Path(__file__).resolve().parents[2]
+_MAIN = "import sys; from service.cli import main; sys.exit(main(sys.argv[1:]))"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Server:
+    proc: subprocess.Popen[bytes]
+    port: int
+    data_dir: Path
+    log: Path
+
+    @property
+    def base(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def rest(self, token: str | None = None) -> RestClient:
+        return RestClient(self.base, token=token)
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        return self.proc.wait(timeout=30)
+
+
+def start_server(tmp: Path, *args: str, env: dict[str, str] | None = None) -> Server:
+    port = free_port()
+    log = tmp / "server.log"
+    full_env = dict(os.environ, S2STREAM_DATA_DIR=str(tmp / "var"), **(env or {}))
+    with log.open("wb") as out:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", _MAIN, "serve", "--port", str(port), *args],
+            cwd=REPO,
+            env=full_env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
+    server = Server(proc, port, tmp / "var", log)
+    rest = server.rest()
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:  # wait for the condition "answers /readyz", bounded
+        if proc.poll() is not None:
+            raise RuntimeError(f"server exited {proc.returncode}:\n{log.read_text()[-3000:]}")
+        try:
+            rest.request("GET", "/healthz")
+            return server
+        except OSError:
+            time.sleep(0.1)
+    server.stop()
+    raise RuntimeError(f"server did not start:\n{log.read_text()[-3000:]}")
