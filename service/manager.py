@@ -36,7 +36,9 @@ class SessionManager:
             seed=settings.seed,
         )
         self.scenes = SceneStore(settings.scenes_dir, n_points=settings.scene_points)
-        self.worker = ModelWorker(max_backlog=settings.max_model_backlog)
+        self.worker = ModelWorker(
+            max_backlog=settings.max_model_backlog, max_batch=settings.max_batch
+        )
         self.sessions: dict[str, Session] = {}
         self.source_inject = dict(source_inject or {})
         self.started = False

@@ -246,11 +246,14 @@ class Session:
     def _on_frame(self, frame: AssembledFrame) -> None:
         self.frames_assembled += 1
         self.ring.append(frame)
+        self.frames_invalid += 0 if frame.valid else 1
         if not self.source.status.connected:
+            # Nothing is published while the source is gone (not even held frames): the stream
+            # restarts fresh once it is back.
             self._set_state("degraded", self.source.status.last_error or "source disconnected")
+            return
         if not frame.valid:
-            self.frames_invalid += 1
-            if self.state != "tracking_lost" and self.source.status.connected:
+            if self.state != "tracking_lost":
                 self._set_state("tracking_lost", "a tracker is silent past the timeout")
             return
         if self.state in ("tracking_lost", "degraded"):

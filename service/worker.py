@@ -78,8 +78,11 @@ class ModelJob:
 
 
 class ModelWorker:
-    def __init__(self, *, max_backlog: int = 40) -> None:
+    def __init__(self, *, max_backlog: int = 40, max_batch: int = 8) -> None:
+        if max_batch < 1:
+            raise ValueError(f"max_batch must be >= 1, got {max_batch}")
         self.max_backlog = max_backlog
+        self.max_batch = max_batch
         self._jobs: set[ModelJob] = set()
         self._cond = threading.Condition()
         self._stop = False
@@ -171,7 +174,8 @@ class ModelWorker:
             if req is not None:
                 groups[batch_key(job.sampler)].append((job, req))
         for members in groups.values():
-            self._run_group(members)
+            for i in range(0, len(members), self.max_batch):
+                self._run_group(members[i : i + self.max_batch])
 
     def _prepare(
         self, job: ModelJob, frames: list[tuple[AssembledFrame, int | None]]

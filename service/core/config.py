@@ -52,7 +52,8 @@ class Settings(BaseSettings):
     resume_frames: int = Field(default=300, ge=0)
     # Worker: frames a session may have waiting for the model before the oldest are dropped.
     max_model_backlog: int = Field(default=40, ge=1)
-    worker_threads: int = Field(default=1, ge=1)
+    # Most session windows stacked into one forward pass (1: every window on its own).
+    max_batch: int = Field(default=8, ge=1)
     # Assembler timing (ms): hold a silent tracker, then mark it lost.
     hold_ms: int = Field(default=100, ge=0)
     lost_ms: int = Field(default=500, ge=1)

@@ -196,3 +196,32 @@ def test_devices_route_lists_the_fake_hub_with_a_url(
     hid = [d for d in body["devices"] if d["kind"] == "hid"]
     assert {d["serial"] for d in hid} == {"A", "B"}
     assert all(d["url"].startswith("hid://1209:0007") and d["profile"] for d in hid)
+
+
+def test_worker_max_batch_one_runs_every_window_alone() -> None:
+    model = untrained_model("tiny", seed=0)
+    scene = flat_floor() if model.model.uses_scene else None
+    worker = ModelWorker(max_batch=1)
+    out: list[PublishedFrame] = []
+    jobs = [
+        worker.add(
+            ModelJob(
+                make_sampler=lambda: SessionSampler(model.model, scene, seed=1),
+                deliver=out.extend,
+                on_error=lambda reason: None,
+            )
+        )
+        for _ in range(3)
+    ]
+    for job in jobs:
+        for k in range(job.stride):
+            worker.submit(job, _frame(k), None)
+    worker.start()
+    deadline = time.monotonic() + 60
+    while len(out) < 3 * jobs[0].stride and time.monotonic() < deadline:
+        time.sleep(0.01)
+    worker.stop()
+    assert worker.batches == 3 and worker.windows == 3
+    assert all(j.stats.batched_windows == 0 for j in jobs)
+    with pytest.raises(ValueError, match="max_batch"):
+        ModelWorker(max_batch=0)
