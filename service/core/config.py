@@ -40,8 +40,8 @@ class Settings(BaseSettings):
     untrained: bool = False
     untrained_config: str = "realtime"
     seed: int = 0
-    # Where uploads and recordings live.
-    data_dir: Path = ROOT / "var"
+    # Where uploads and recordings live (outside the source tree by default).
+    data_dir: Path = Field(default_factory=lambda: _state_dir() / "s2stream")
     # Limits.
     max_sessions: int = Field(default=16, ge=1)
     max_message_bytes: int = Field(default=64 * 1024, ge=256)
@@ -110,6 +110,12 @@ class _FileSource(PydanticBaseSettingsSource):
 
         path = os.environ.get("S2STREAM_CONFIG")
         return read_config_file(Path(path)) if path else {}
+
+
+def _state_dir() -> Path:
+    import os
+
+    return Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
 
 
 def read_config_file(path: Path) -> dict[str, Any]:
