@@ -18,6 +18,7 @@ Other packages add schemes with `register_scheme(name, factory, options=…)`; a
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -38,6 +39,18 @@ class _Scheme:
 
 
 _SCHEMES: dict[str, _Scheme] = {}
+# Modules outside drivers/ that register schemes; imported on first use (not at import time, since
+# they import this module) so `open_source("replay://…")` works without a prior import.
+_PLUGINS: tuple[str, ...] = ("replay.source",)
+_plugins_loaded = False
+
+
+def _load_plugins() -> None:
+    global _plugins_loaded
+    if not _plugins_loaded:
+        _plugins_loaded = True
+        for module in _PLUGINS:
+            importlib.import_module(module)
 
 
 def register_scheme(
@@ -49,11 +62,13 @@ def register_scheme(
 
 def schemes() -> dict[str, str]:
     """Registered schemes and their one-line help."""
+    _load_plugins()
     return {name: s.help for name, s in sorted(_SCHEMES.items())}
 
 
 def parse_source_url(url: str) -> SourceUrl:
     """Split and check a source URL; ValueError names what is accepted."""
+    _load_plugins()
     scheme, sep, rest = url.partition(":")
     scheme = scheme.lower()
     if not sep or scheme not in _SCHEMES:
