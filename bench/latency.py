@@ -143,7 +143,7 @@ def main() -> int:
     p.add_argument("--seconds", type=float, default=12.0)
     p.add_argument("--warmup", type=float, default=4.0)
     p.add_argument("--no-guidance", action="store_true", help="sampler guidance off (not default)")
-    p.add_argument("--max-batch", type=int, default=None, help="server max_batch (default 8)")
+    p.add_argument("--max-batch", type=int, default=None, help="server max_batch (default 4)")
     args = p.parse_args()
     port = _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="s2bench-"))
@@ -186,7 +186,7 @@ def main() -> int:
                 "input": "demo.mcap via replay+hid (fake HID hub, real HID driver), 90 Hz, "
                 "jitter 3 ms",
                 "guidance": not args.no_guidance,
-                "max_batch": args.max_batch or 8,
+                "max_batch": args.max_batch or 4,
                 "seconds_per_level": args.seconds,
                 "cpu_count": os.cpu_count(),
                 "loadavg_after": [round(x, 2) for x in load],

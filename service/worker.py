@@ -78,7 +78,7 @@ class ModelJob:
 
 
 class ModelWorker:
-    def __init__(self, *, max_backlog: int = 40, max_batch: int = 8) -> None:
+    def __init__(self, *, max_backlog: int = 40, max_batch: int = 4) -> None:
         if max_batch < 1:
             raise ValueError(f"max_batch must be >= 1, got {max_batch}")
         self.max_backlog = max_backlog

@@ -53,7 +53,7 @@ class Settings(BaseSettings):
     # Worker: frames a session may have waiting for the model before the oldest are dropped.
     max_model_backlog: int = Field(default=40, ge=1)
     # Most session windows stacked into one forward pass (1: every window on its own).
-    max_batch: int = Field(default=8, ge=1)
+    max_batch: int = Field(default=4, ge=1)  # measured: per-window cost falls up to 4 on CPU
     # Assembler timing (ms): hold a silent tracker, then mark it lost.
     hold_ms: int = Field(default=100, ge=0)
     lost_ms: int = Field(default=500, ge=1)

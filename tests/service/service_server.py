@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import os
 import socket
+import ssl
 import subprocess
 import sys
 import time
+import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,7 +44,9 @@ class Server:
         return self.proc.wait(timeout=30)
 
 
-def start_server(tmp: Path, *args: str, env: dict[str, str] | None = None) -> Server:
+def start_server(
+    tmp: Path, *args: str, env: dict[str, str] | None = None, tls: ssl.SSLContext | None = None
+) -> Server:
     port = free_port()
     log = tmp / "server.log"
     full_env = dict(os.environ, S2STREAM_DATA_DIR=str(tmp / "var"), **(env or {}))
@@ -61,7 +65,11 @@ def start_server(tmp: Path, *args: str, env: dict[str, str] | None = None) -> Se
         if proc.poll() is not None:
             raise RuntimeError(f"server exited {proc.returncode}:\n{log.read_text()[-3000:]}")
         try:
-            rest.request("GET", "/healthz")
+            if tls is None:
+                rest.request("GET", "/healthz")
+            else:
+                url = f"https://localhost:{port}/healthz"
+                urllib.request.urlopen(url, context=tls, timeout=5).close()
             return server
         except OSError:
             time.sleep(0.1)
