@@ -218,23 +218,15 @@ def test_resume_from_seq_and_max_rate(server: Server, walk_recording: Path) -> N
     rest = server.rest()
     sid = rest.create_session({"source": f"replay+hid:{walk_recording}?loop=1"})["id"]
 
-    async def main() -> tuple[list[int], dict[str, Any], list[int]]:
-        first: list[int] = []
+    async def main() -> tuple[list[int], PoseStream, list[int]]:
+        seqs: list[int] = []
         async with PoseStream(rest.ws_url(sid)) as s:
             async for f in s:
-                first.append(f.seq)
-                if len(first) >= 40:
-                    break
-        resumed: list[int] = []
-        async with PoseStream(rest.ws_url(sid)) as s2:
-            s2.last_seq = first[19]  # pretend the connection dropped after the 20th frame
-            await s2.close()
-            await s2._connect()
-            assert s2.hello is not None
-            hello = s2.hello
-            async for f in s2:
-                resumed.append(f.seq)
-                if len(resumed) >= 30:
+                seqs.append(f.seq)
+                if len(seqs) == 20:
+                    assert s._ws is not None
+                    s._ws.transport.abort()  # the network drops: no close handshake
+                if len(seqs) >= 60:
                     break
         slow: list[int] = []
         async with PoseStream(rest.ws_url(sid), max_rate=10) as s3:
@@ -242,12 +234,14 @@ def test_resume_from_seq_and_max_rate(server: Server, walk_recording: Path) -> N
                 slow.append(f.seq)
                 if len(slow) >= 8:
                     break
-        return first, hello["resume"], resumed, slow  # type: ignore[return-value]
+        return seqs, s, slow
 
-    first, resume, resumed, slow = asyncio.run(main())  # type: ignore[misc]
-    assert resume["requested"] == first[19] + 1 and resume["missed"] == 0
-    assert resumed[:20] == first[20:40]  # the buffered frames come first, in order
-    assert resumed == list(range(resumed[0], resumed[0] + len(resumed)))
+    seqs, stream, slow = asyncio.run(main())
+    # The client reconnected by itself with ?from_seq=, and the server replayed what it had
+    # buffered: not one sequence number lost or repeated across the drop.
+    assert stream.reconnects == 1 and stream.missed == 0
+    assert stream.hello is not None and stream.hello["resume"]["requested"] == seqs[19] + 1
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     assert np.diff(slow).min() >= 2  # 10 Hz of a 30 Hz stream: frames thinned out
     rest.delete_session(sid)
 
