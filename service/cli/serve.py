@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from fastapi import FastAPI
 
+    from service.core.config import Settings
+
 log = logging.getLogger(__name__)
 
 
@@ -60,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def serve(
-    settings: Any,
+    settings: Settings,
     *,
     source_inject: dict[str, Any] | None = None,
     on_started: Callable[[FastAPI], Awaitable[None]] | None = None,
