@@ -13,7 +13,18 @@ from starlette.middleware.base import BaseHTTPMiddleware, RequestResponseEndpoin
 from service import __version__, errors
 from service.core.config import Settings
 from service.manager import SessionManager
-from service.routers import calibration, devices, health, recordings, scenes, sessions, ws
+from service.metrics import Metrics
+from service.routers import (
+    calibration,
+    dashboard,
+    devices,
+    health,
+    metrics,
+    recordings,
+    scenes,
+    sessions,
+    ws,
+)
 
 UPLOAD_PATHS = ("/v1/scenes",)
 
@@ -44,6 +55,8 @@ def create_app(
     settings = settings or Settings()
     manager = SessionManager(settings, source_inject=source_inject)
     streams = ws.Streams()
+    app_metrics = Metrics(manager)
+    manager.on_published = app_metrics.observe_published
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -58,9 +71,11 @@ def create_app(
     app.state.settings = settings
     app.state.manager = manager
     app.state.streams = streams
+    app.state.metrics = app_metrics
     app.add_middleware(BodyLimit, limit=settings.max_request_bytes)
     errors.install(app)
-    for module in (health, sessions, scenes, recordings, calibration, devices, ws):
+    routers = (health, metrics, dashboard, sessions, scenes, recordings, calibration, devices, ws)
+    for module in routers:
         app.include_router(module.router)
     return app
 

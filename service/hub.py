@@ -138,6 +138,12 @@ class Hub:
             self.finished.append(sub.describe())
         sub.close()
 
+    @property
+    def rate_skipped(self) -> int:
+        """Frames thinned out by `max_rate`, over current and finished subscribers."""
+        live = sum(s.stats.rate_skipped for s in self._subs)
+        return live + sum(s.get("rate_skipped", 0) for s in self.finished)
+
     def describe_subscribers(self) -> list[dict[str, int]]:
         return [s.describe() for s in self._subs]
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -16,6 +17,7 @@ from service.models import ModelStore, shipped_checkpoint
 from service.scenes import SceneStore
 from service.schemas import SessionCreate
 from service.session import Session, SessionConfig
+from service.wire import PublishedFrame
 from service.worker import ModelWorker
 
 log = logging.getLogger(__name__)
@@ -42,6 +44,8 @@ class SessionManager:
         self.sessions: dict[str, Session] = {}
         self.source_inject = dict(source_inject or {})
         self.started = False
+        # Set by the app (metrics): handed to every session as its `on_published` hook.
+        self.on_published: Callable[[str, list[PublishedFrame]], None] | None = None
 
     async def start(self) -> None:
         """Load the default model and the built-in scenes (off the loop), start the worker."""
@@ -108,6 +112,7 @@ class SessionManager:
             resume_frames=self.settings.resume_frames,
         )
         session = Session(config, source, self.worker, recordings_dir=self.settings.recordings_dir)
+        session.on_published = self.on_published
         self.sessions[session.id] = session
         if req.record:
             session.start_recording()

@@ -19,7 +19,7 @@ import logging
 import time
 import uuid
 from collections import deque
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,6 +38,7 @@ from replay.source import ReplaySource
 from service import __version__
 from service.batching import SessionSampler
 from service.hub import Hub
+from service.logging import session_context
 from service.models import LoadedModel
 from service.wire import FrameFlag, PublishedFrame
 from service.worker import ModelJob, ModelWorker
@@ -152,6 +153,8 @@ class Session:
         )
         self.frames_assembled = 0
         self.frames_invalid = 0
+        # Called on the loop with each model window's frames as they are published (metrics).
+        self.on_published: Callable[[str, list[PublishedFrame]], None] | None = None
 
     def _make_sampler(self) -> SessionSampler:
         c = self.config
@@ -172,6 +175,7 @@ class Session:
         self._task = asyncio.create_task(self._run(), name=f"session-{self.id}")
 
     async def _run(self) -> None:
+        session_context.set(self.id)  # log records from this task (and its threads) name us
         try:
             await self._open_with_retry()
             source = self.source
@@ -193,7 +197,7 @@ class Session:
         except asyncio.CancelledError:
             raise
         except Exception as exc:  # the session fails alone; the service and others go on
-            log.exception("session %s failed", self.id)
+            log.exception("session %s failed", self.id, extra={"session_id": self.id})
             self._set_state("failed", f"{type(exc).__name__}: {exc}")
 
     async def _open_with_retry(self) -> None:
@@ -274,6 +278,8 @@ class Session:
             loop.call_soon_threadsafe(self._deliver, frames)
 
     def _deliver(self, frames: list[PublishedFrame]) -> None:
+        if self.on_published is not None:
+            self.on_published(self.id, frames)
         for f in frames:
             self.hub.publish(f)
             rec = self._slot.current
@@ -291,7 +297,13 @@ class Session:
         if self.state in ("closed", "failed") and state != "closed":
             return
         self.state, self.reason = state, reason
-        log.info("session %s: %s%s", self.id, state, f" ({reason})" if reason else "")
+        log.info(
+            "session %s: %s%s",
+            self.id,
+            state,
+            f" ({reason})" if reason else "",
+            extra={"session_id": self.id, "state": state},
+        )
         self.hub.broadcast({"type": "status", "state": state, "reason": reason})
 
     # --- calibration ----------------------------------------------------------------------------

@@ -73,9 +73,11 @@ def serve(
 
     from service.app import create_app, shutdown
     from service.auth import check_bind
+    from service.logging import configure_logging
     from service.models import shipped_checkpoint
 
     check_bind(settings)
+    configure_logging(settings.log_level, json_lines=settings.log_json)
     if settings.checkpoint is None and shipped_checkpoint(settings.checkpoint_dir) is None:
         if not settings.untrained:
             raise ValueError(
@@ -101,6 +103,7 @@ def serve(
         host=settings.host,
         port=settings.port,
         log_level=settings.log_level,
+        log_config=None,  # uvicorn's records go to our root handler (JSON option, rate limit)
         ws_max_size=settings.max_message_bytes,
         ssl_certfile=str(settings.tls_certfile) if settings.tls_certfile else None,
         ssl_keyfile=str(settings.tls_keyfile) if settings.tls_keyfile else None,

@@ -67,6 +67,8 @@ class Settings(BaseSettings):
     tls_certfile: Path | None = None
     tls_keyfile: Path | None = None
     log_level: Literal["debug", "info", "warning", "error"] = "info"
+    # One JSON object per log line (for log shippers); records carry the session id either way.
+    log_json: bool = False
 
     @field_validator("ingest_token", "subscribe_token", "admin_token")
     @classmethod

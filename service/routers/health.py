@@ -1,4 +1,10 @@
-"""`/healthz` (alive), `/readyz` (model loaded, sources connected), `/v1/status`."""
+"""`/healthz` (alive), `/readyz` (can take sessions), `/v1/status`.
+
+Readiness is about the instance, not its devices: a session whose source is lost degrades only
+itself (its status and `s2stream_session_state`); taking the instance out of rotation would cut
+every other session's subscribers too. Not ready: still loading the model and scenes, shutting
+down, or at the session limit (each with its reason).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +12,7 @@ import os
 import time
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
 from service import __version__
@@ -21,11 +27,26 @@ async def healthz() -> dict[str, str]:
 
 
 @router.get("/readyz")
-async def readyz(manager: ManagerDep) -> JSONResponse:
-    disconnected = [s.id for s in manager.sessions.values() if not s.source.status.connected]
-    ready = manager.started and not disconnected
-    body = {"ready": ready, "model_loaded": manager.started, "disconnected_sessions": disconnected}
-    return JSONResponse(body, status_code=200 if ready else 503)
+async def readyz(request: Request, manager: ManagerDep) -> JSONResponse:
+    reasons = []
+    if not manager.started:
+        reasons.append("loading the model checkpoint and scenes")
+    if request.app.state.streams.shutting_down:
+        reasons.append("shutting down")
+    full = len(manager.sessions) >= manager.settings.max_sessions
+    if full:
+        reasons.append(f"session limit reached ({manager.settings.max_sessions})")
+    degraded = [s.id for s in manager.sessions.values() if s.state == "degraded"]
+    body = {
+        "ready": not reasons,
+        "reasons": reasons,
+        "model_loaded": manager.started,
+        "scenes": [e.id for e in manager.scenes.list()],
+        "accepting_sessions": manager.started and not full,
+        "sessions": len(manager.sessions),
+        "degraded_sessions": degraded,  # informational: they do not make the instance unready
+    }
+    return JSONResponse(body, status_code=200 if not reasons else 503)
 
 
 @router.get("/v1/status", dependencies=[SubscribeAuth])
@@ -42,11 +63,3 @@ async def status(manager: ManagerDep) -> dict[str, Any]:
         "process_cpu_s": round(cpu.user + cpu.system, 3),
         "monotonic_ns": time.monotonic_ns(),
     }
-
-
-@router.get("/dashboard")
-async def dashboard() -> JSONResponse:
-    return JSONResponse(
-        {"error": "the dashboard is not built yet (a later issue); use /v1/status"},
-        status_code=501,
-    )

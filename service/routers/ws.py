@@ -140,11 +140,13 @@ async def _send_frames(ws: WebSocket, sub: Subscriber, opts: wire.StreamOptions)
             sub.stats.rate_skipped += 1
             continue
         last_sent = now
+        t_publish = time.monotonic_ns()
         if opts.format == "binary":
-            await ws.send_bytes(wire.encode_binary(item, opts, time.monotonic_ns()))
+            await ws.send_bytes(wire.encode_binary(item, opts, t_publish))
         else:
-            await ws.send_text(wire.encode_json(item, opts, time.monotonic_ns()))
+            await ws.send_text(wire.encode_json(item, opts, t_publish))
         sub.stats.sent += 1
+        ws.app.state.metrics.observe_sent(item, t_publish)
 
 
 async def _drain_client(ws: WebSocket, sub: Subscriber) -> None:

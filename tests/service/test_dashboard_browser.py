@@ -1,0 +1,149 @@
+"""The dashboard in a real headless Chromium against a real `s2stream demo` subprocess: the session
+row, a latency figure that updates, and a WebGL 3D view whose skeleton pixels change with the pose.
+
+Skips (with the reason) where Playwright for Python or Debian's chromium is missing; CI installs
+both (`.ci/run`). Screenshots are saved in the test's tmp dir (`view-1.png`, `view-2.png`,
+`dashboard.png`).
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import shutil
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from service_server import REPO, free_port
+
+CHROMIUM = "/usr/bin/chromium"
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+MAIN = "import sys; from service.cli import main; sys.exit(main(sys.argv[1:]))"
+# The skeleton's colours in view3d.js (bones 255,158,28; joints 255,204,102): reddish-orange
+# with blue low, which neither the grey scene points nor the trackers (red/green/blue) match.
+ORANGE_MASK_JS = """([box, pad]) => {
+  const src = document.getElementById('view');
+  const c = document.createElement('canvas');
+  c.width = src.width; c.height = src.height;
+  const g = c.getContext('2d');
+  g.drawImage(src, 0, 0);
+  const sx = src.width / src.clientWidth, sy = src.height / src.clientHeight;
+  const x0 = Math.max(0, Math.floor((box[0] - pad) * sx));
+  const y0 = Math.max(0, Math.floor((box[1] - pad) * sy));
+  const x1 = Math.min(src.width, Math.ceil((box[2] + pad) * sx));
+  const y1 = Math.min(src.height, Math.ceil((box[3] + pad) * sy));
+  const d = g.getImageData(0, 0, src.width, src.height).data;
+  const on = [];
+  for (let y = y0; y < y1; y++) for (let x = x0; x < x1; x++) {
+    const i = 4 * (y * src.width + x);
+    const orange = d[i] > 200 && d[i + 1] > 100 && d[i + 1] < 230 && d[i + 2] < 150;
+    if (orange) on.push(y * src.width + x);
+  }
+  return on;
+}"""
+
+
+def _playwright() -> Any:
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        pytest.skip("playwright for Python is not installed (pip install -e '.[dev]')")
+    if not Path(CHROMIUM).is_file():
+        pytest.skip(f"{CHROMIUM} is missing (apt-get install -y chromium; .ci/run does it)")
+    return sync_playwright
+
+
+@pytest.fixture
+def demo(tmp_path: Path) -> Iterator[str]:
+    port = free_port()
+    env = dict(os.environ, S2STREAM_DATA_DIR=str(tmp_path / "var"))
+    proc = subprocess.Popen(
+        [sys.executable, "-u", "-c", MAIN, "demo", "--port", str(port)],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout or ()], daemon=True).start()
+    out: list[str] = []
+    try:
+        while not any("Ctrl+C" in x for x in out):
+            if proc.poll() is not None:
+                raise RuntimeError("demo exited:\n" + "".join(out))
+            out.append(lines.get(timeout=120))  # bounded wait for the banner
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+def _stage_cells(page: Any, stage: str) -> tuple[str, str]:
+    row = page.locator(f"#latency tr[data-stage='{stage}'] td")
+    return row.nth(1).inner_text(), row.nth(2).inner_text()
+
+
+def test_dashboard_shows_sessions_latency_and_a_live_3d_view(demo: str, tmp_path: Path) -> None:
+    sync_playwright = _playwright()
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+        try:
+            page = browser.new_page(viewport={"width": 1300, "height": 1000})
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(f"{demo}/dashboard")
+            page.wait_for_function(
+                "window.s2dash.frames > 3 && window.s2dash.box && window.s2dash.statsUpdates > 0",
+                timeout=30_000,
+            )
+            # The session row: the demo session, live, replaying through the fake HID hub.
+            row = page.locator("#sessions tbody tr.session")
+            assert row.count() == 1
+            text = row.first.inner_text()
+            assert "demo" in text and "replay+hid:" in text and "live" in text
+            assert float(row.first.locator("td.fps").inner_text()) > 0
+            assert int(row.first.locator("td.subscribers").inner_text()) >= 1  # the page itself
+
+            # A latency figure that updates: the model stage's sample count grows, with values.
+            value, n0 = _stage_cells(page, "model_start_to_model_end")
+            p50, p99 = (float(v) for v in value.split(" / "))
+            assert 0 < p50 <= p99
+            page.wait_for_function(
+                """(n0) => document.querySelector(
+                  "#latency tr[data-stage='model_start_to_model_end'] td:nth-child(3)"
+                ).textContent !== n0""",
+                arg=n0,
+                timeout=15_000,
+            )
+            e2e, _ = _stage_cells(page, "end_to_end")
+            assert e2e != "– / –"  # the page's own subscription gives end-to-end samples
+
+            # The 3D view: skeleton pixels present, and different once the pose has moved on.
+            view = page.locator("#view")
+            state1 = page.evaluate("({...window.s2dash})")
+            view.screenshot(path=str(tmp_path / "view-1.png"))
+            mask1 = set(page.evaluate(ORANGE_MASK_JS, [state1["box"], 12]))
+            page.wait_for_function(
+                "(f) => window.s2dash.frames >= f + 20", arg=state1["frames"], timeout=15_000
+            )
+            state2 = page.evaluate("({...window.s2dash})")
+            view.screenshot(path=str(tmp_path / "view-2.png"))
+            mask2 = set(page.evaluate(ORANGE_MASK_JS, [state2["box"], 12]))
+            page.screenshot(path=str(tmp_path / "dashboard.png"))
+            assert state2["lastSeq"] > state1["lastSeq"]
+            assert len(mask1) > 30 and len(mask2) > 30, "no skeleton drawn in its region"
+            assert len(mask1 ^ mask2) > 10, "the skeleton's pixels did not change with the pose"
+            assert state2["trackers"] == 3 and state2["scenePoints"] > 1000
+            assert state2["error"] is None and not errors, (state2["error"], errors)
+        finally:
+            browser.close()
+    keep = os.environ.get("S2STREAM_KEEP_SCREENSHOTS")
+    if keep:  # a place outside pytest's tmp dirs, to look at the pictures afterwards
+        for name in ("view-1.png", "view-2.png", "dashboard.png"):
+            shutil.copy(tmp_path / name, Path(keep) / name)
