@@ -16,6 +16,7 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Callable
 from typing import IO, Any
 
 session_context: contextvars.ContextVar[str | None] = contextvars.ContextVar(
@@ -37,8 +38,11 @@ class SessionFilter(logging.Filter):
 class RateLimit(logging.Filter):
     """At most `burst` records per (logger, template, session) per `period_s`; a summary after."""
 
-    def __init__(self, burst: int = 10, period_s: float = 10.0) -> None:
+    def __init__(
+        self, burst: int = 10, period_s: float = 10.0, clock: Callable[[], int] = time.monotonic_ns
+    ) -> None:
         super().__init__()
+        self.clock = clock
         self.burst = burst
         self.period_ns = int(period_s * 1e9)
         self._windows: dict[tuple[str, str, str | None], list[int]] = {}  # start, shown, hidden
@@ -49,7 +53,7 @@ class RateLimit(logging.Filter):
         if record.name in self.exempt:
             return True
         key = (record.name, str(record.msg), getattr(record, "session_id", None))
-        now = time.monotonic_ns()
+        now = self.clock()
         win = self._windows.setdefault(key, [now, 0, 0])
         if now - win[0] >= self.period_ns:
             hidden = win[2]
