@@ -9,6 +9,7 @@ from torch import Tensor, nn
 
 from model.batch import Batch
 from model.config import FEATURE_DIM, MOTION_DIM, S2FusionConfig
+from model.diffusion import Generators
 from model.guidance import HEAD_POS, motion_to_joints
 from model.layers import frame_positions, masked_mean, transformer_stack
 from model.skeleton import load_body
@@ -73,7 +74,7 @@ class Baseline(nn.Module):
         scene_points: Tensor | None = None,
         known: Tensor | None = None,
         known_mask: Tensor | None = None,
-        generator: torch.Generator | None = None,
+        generator: Generators = None,
         *,
         scene_feature: Tensor | None = None,
         steps: int | None = None,

@@ -5,13 +5,14 @@ Sampling (paper Algorithm 1, respaced): start from x_init (the prior's sample) n
 then for K steps τ_1 = t_start > … > τ_K: x̂₀ = G(x_τ, τ); x̄₀ = x̂₀ − η ∇ℓ(x̂₀); re-noise x̄₀ to the
 next τ with fresh noise. Known frames (inpainting) are overwritten in x_τ at every step with their
 forward-noised values, and in the result with their values. All noise comes from one
-torch.Generator, so a fixed seed gives a fixed result.
+torch.Generator, so a fixed seed gives a fixed result; or from one generator per batch row, so a
+window's result does not depend on the windows it is batched with (`randn`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor
@@ -20,6 +21,21 @@ from model.config import DiffusionConfig
 
 Predictor = Callable[[Tensor, Tensor], Tensor]  # (x_t, t (B,)) → x̂₀
 GuidanceLoss = Callable[[Tensor], Tensor]  # x̂₀ → scalar loss
+Generators = torch.Generator | Sequence[torch.Generator] | None  # one, or one per batch row
+
+
+def randn(
+    shape: tuple[int, ...], generator: Generators, dtype: torch.dtype | None = None
+) -> Tensor:
+    """Standard normal noise, drawn on the CPU (where the generators live) so that a seed gives
+    the same numbers wherever the model runs. With one generator per row, row i comes from
+    generator i alone: what that generator would draw for a batch of one."""
+    if generator is None or isinstance(generator, torch.Generator):
+        return torch.randn(shape, generator=generator, dtype=dtype)
+    if len(generator) != shape[0]:
+        raise ValueError(f"{len(generator)} generators for a batch of {shape[0]}")
+    row = (1, *shape[1:])
+    return torch.cat([torch.randn(row, generator=g, dtype=dtype) for g in generator])
 
 
 def make_betas(timesteps: int, schedule: str) -> Tensor:
@@ -70,7 +86,7 @@ class Diffusion:
         eta: float = 1.0,
         known: Tensor | None = None,
         known_mask: Tensor | None = None,
-        generator: torch.Generator | None = None,
+        generator: Generators = None,
     ) -> Tensor:
         """Algorithm 1 from x_init (B, N, D); known (B, N, D) with known_mask (B, N) bool."""
         k = self.cfg.steps if steps is None else steps
@@ -83,7 +99,7 @@ class Diffusion:
         keep = None if known_mask is None else known_mask[..., None].to(x_init.dtype)
 
         def noise() -> Tensor:
-            return torch.randn(x_init.shape, generator=generator, dtype=x_init.dtype).to(x_init)
+            return randn(tuple(x_init.shape), generator, x_init.dtype).to(x_init)
 
         plan = respaced_steps(t0, k)
         x = self.q_sample(x_init, torch.full((b,), plan[0], device=x_init.device), noise())

@@ -11,6 +11,7 @@ import torch
 from torch import Tensor, nn
 
 from model.config import MOTION_DIM, PriorConfig
+from model.diffusion import Generators, randn
 from model.layers import frame_positions, transformer_stack
 
 
@@ -54,11 +55,9 @@ class MotionPrior(nn.Module):
         tokens = tokens + frame_positions(n, tokens.shape[-1], tokens.device)
         return self.out(self.decoder(tokens))
 
-    def sample(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        """Inference: z ~ N(0, I), decoded under the condition."""
-        # Drawn on the generator's device (CPU by default), then moved: a seed gives the same z
-        # wherever the model runs.
-        z = torch.randn(cond.shape[0], self.latent_dim, generator=generator).to(cond)
+    def sample(self, cond: Tensor, generator: Generators = None) -> Tensor:
+        """Inference: z ~ N(0, I) (one generator, or one per row), decoded under the condition."""
+        z = randn((cond.shape[0], self.latent_dim), generator).to(cond)
         return self.decode(z, cond)
 
     def forward(

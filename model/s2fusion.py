@@ -17,7 +17,7 @@ from torch import Tensor, nn
 from model.batch import Batch
 from model.config import FEATURE_DIM, MOTION_DIM, S2FusionConfig
 from model.denoiser import Denoiser
-from model.diffusion import Diffusion
+from model.diffusion import Diffusion, Generators
 from model.guidance import HEAD_POS, make_guidance, motion_to_joints
 from model.layers import masked_mean
 from model.pae import PeriodicAutoencoder
@@ -142,7 +142,7 @@ class S2Fusion(nn.Module):
         scene_points: Tensor | None = None,
         known: Tensor | None = None,
         known_mask: Tensor | None = None,
-        generator: torch.Generator | None = None,
+        generator: Generators = None,
         *,
         scene_feature: Tensor | None = None,
         steps: int | None = None,
@@ -151,7 +151,8 @@ class S2Fusion(nn.Module):
         """Motion (B, N, 132) for a window's signal (B, N, 54), by Algorithm 1.
 
         scene_points (B, P, 3) in the window frame; scene_feature: a cached encoder output to
-        skip re-encoding; known/known_mask: frames to keep (inpainting); guidance=False turns
+        skip re-encoding; known/known_mask: frames to keep (inpainting); generator: one, or one
+        per window (each window's noise then independent of its batch); guidance=False turns
         both guidance losses off whatever the config says.
         """
         cfg = self.cfg

@@ -7,19 +7,28 @@ window model with the frames it already published inside the window KEPT (inpain
 publishes the newest `stride` frames. Cold start pads the window by repeating the first frame
 (masked: those frames are never kept nor published). `run_offline` drives the same code over a
 whole recording. A fixed seed gives identical output.
+
+A window run has three public steps, so that a caller (the service's model worker) can put the
+windows of several sessions through ONE forward pass: `prepare` builds a `WindowRequest` (the
+window's model inputs and what publishing needs), `sample_batch` runs the model once over any
+number of requests sharing a `batch_key`, and `finish` publishes a request's frames from its
+motion. `push` is exactly prepare → sample_batch([request]) → finish. Each request draws its noise
+from its own sampler's generator, so a window's result does not depend on what it is batched with.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 import torch
 from torch import Tensor
 
 from model.config import MOTION_DIM, S2FusionConfig
+from model.diffusion import Generators
 from model.rotations import matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
 from model.scene import Scene, crop_scene
 from model.signals import (
@@ -53,7 +62,7 @@ class WindowModel(Protocol):
         scene_points: Tensor | None = None,
         known: Tensor | None = None,
         known_mask: Tensor | None = None,
-        generator: torch.Generator | None = None,
+        generator: Generators = None,
         *,
         scene_feature: Tensor | None = None,
         steps: int | None = None,
@@ -82,6 +91,44 @@ class WindowRun:
     motion: Tensor
     known_mask: Tensor
     frame: WindowFrame
+
+
+class BatchKey(NamedTuple):
+    """What windows must share to go through one forward pass together."""
+
+    model: int  # id() of the model object
+    steps: int | None
+    guidance: bool
+    inpaint: bool  # inpainting windows always carry known frames (maybe none marked)
+    scene: bool  # scene points given (the penetration guidance needs them for every row)
+
+
+@dataclass(frozen=True)
+class WindowRequest:
+    """One window's model inputs and what `finish` needs, built by `StreamingSampler.prepare`.
+
+    features (1, N, 54), points (1, P, 3) in the window frame, scene_feature (the cached encoder
+    output), known (1, N, 132) with known_mask (1, N): the published frames to keep (all false at
+    cold start; both None without inpainting). head_world (n_new, 3) and times: the frames the
+    window publishes; first_index: the index of the first of them.
+    """
+
+    sampler: StreamingSampler
+    key: BatchKey
+    generator: torch.Generator
+    features: Tensor
+    points: Tensor | None
+    scene_feature: Tensor | None
+    known: Tensor | None
+    known_mask: Tensor | None
+    frame: WindowFrame
+    head_world: np.ndarray
+    times: tuple[int | None, ...]
+    first_index: int
+
+    @property
+    def n_new(self) -> int:
+        return len(self.head_world)
 
 
 @dataclass
@@ -131,10 +178,17 @@ class StreamingSampler:
     def pending(self) -> int:
         return self.frames_in - self.frames_out
 
-    def push(
+    @property
+    def batch_key(self) -> BatchKey:
+        """Samplers with equal keys may have their windows sampled in one `sample_batch`."""
+        return BatchKey(
+            id(self.model), self.steps, self.guidance, self.inpaint, self.scene is not None
+        )
+
+    def add(
         self, positions: np.ndarray, quats: np.ndarray, t_capture_ns: int | None = None
-    ) -> list[PoseFrame]:
-        """Add one frame of tracker poses; returns the frames this call published (maybe none)."""
+    ) -> None:
+        """Queue one frame of tracker poses (3, 3) / (3, 4) without running the model."""
         pos = np.asarray(positions, dtype=np.float32)
         quat = np.asarray(quats, dtype=np.float32)
         if pos.shape != (3, 3) or quat.shape != (3, 4):
@@ -143,19 +197,77 @@ class StreamingSampler:
             )
         if not (np.isfinite(pos).all() and np.isfinite(quat).all()):
             raise ValueError("tracker poses contain NaN or inf")
+        if self.pending >= self.window:  # the ring would drop a frame nobody has published yet
+            raise ValueError(f"{self.pending} frames wait unpublished: run a window before adding")
         if self._first is None:
             self._first = (pos, quat)
         self._pos.append(pos)
         self._quat.append(quat)
         self._times.append(t_capture_ns)
         self.frames_in += 1
+
+    def push(
+        self, positions: np.ndarray, quats: np.ndarray, t_capture_ns: int | None = None
+    ) -> list[PoseFrame]:
+        """Add one frame of tracker poses; returns the frames this call published (maybe none)."""
+        self.add(positions, quats, t_capture_ns)
         return self._run() if self.pending >= self.stride else []
 
     def flush(self) -> list[PoseFrame]:
         """Publish the frames still pending (end of a recording)."""
-        return self._run() if self.pending > 0 else []
+        return self._run()
 
-    # --- one window ---------------------------------------------------------------------------
+    def _run(self) -> list[PoseFrame]:
+        request = self.prepare()
+        if request is None:
+            return []
+        return self.finish(request, sample_batch([request])[0])
+
+    # --- one window, in steps -----------------------------------------------------------------
+
+    def prepare(self) -> WindowRequest | None:
+        """The window that publishes every pending frame, or None when none is pending.
+
+        Publishes nothing: until `finish` the sampler's frames stay pending. (The scene crop and
+        its feature are computed here, and cached as in any run.)
+        """
+        n_new = self.pending
+        if n_new == 0:
+            return None
+        pos, quat = self._window_arrays()
+        rot = quat_to_matrix(torch.from_numpy(quat))
+        rot_n, pos_n, frame = normalize_window(
+            rot, torch.from_numpy(pos), remove_yaw=self.model.cfg.remove_yaw
+        )
+        features = tracker_features(rot_n, pos_n, self.model.cfg.fps)[None].float()
+        points, feature = self._scene_for(pos, frame)
+        known, known_mask = self._known(frame) if self.inpaint else (None, None)
+        return WindowRequest(
+            sampler=self,
+            key=self.batch_key,
+            generator=self.generator,
+            features=features,
+            points=points,
+            scene_feature=feature,
+            known=known,
+            known_mask=known_mask,
+            frame=frame,
+            head_world=pos[self.window - n_new :, 0].copy(),
+            times=tuple(self._times)[-n_new:],
+            first_index=self.frames_out,
+        )
+
+    def finish(self, request: WindowRequest, motion: Tensor) -> list[PoseFrame]:
+        """Publish the request's frames from the motion (N, 132) the model gave its window."""
+        if request.sampler is not self or request.first_index != self.frames_out:
+            raise ValueError("not this sampler's current window request (another's, or finished)")
+        if tuple(motion.shape) != (self.window, MOTION_DIM):
+            raise ValueError(f"motion must be ({self.window}, {MOTION_DIM}), got {motion.shape}")
+        self.runs += 1
+        mask = request.known_mask
+        kept = torch.zeros(self.window, dtype=torch.bool) if mask is None else mask[0]
+        self.last_run = WindowRun(motion, kept, request.frame)
+        return self._publish(motion[self.window - request.n_new :], request)
 
     def _window_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """Positions (N, 3, 3) and quats (N, 3, 4), padded at cold start with the first frame.
@@ -169,60 +281,32 @@ class StreamingSampler:
         quat = np.stack([self._first[1]] * pad + list(self._quat))
         return pos, quat
 
-    def _run(self) -> list[PoseFrame]:
-        n_new = self.pending
-        pos, quat = self._window_arrays()
-        rot = quat_to_matrix(torch.from_numpy(quat))
-        rot_n, pos_n, frame = normalize_window(
-            rot, torch.from_numpy(pos), remove_yaw=self.model.cfg.remove_yaw
-        )
-        features = tracker_features(rot_n, pos_n, self.model.cfg.fps)[None].float()
-        points, feature = self._scene_for(pos, frame)
-        known, known_mask = self._known(frame) if self.inpaint else (None, None)
-        dev = self.model.offsets.device  # the model may live on a GPU; the ring stays on the CPU
-        with torch.no_grad():
-            motion = self.model.sample(
-                features.to(dev),
-                None if points is None else points.to(dev),
-                None if known is None else known.to(dev),
-                None if known_mask is None else known_mask.to(dev),
-                self.generator,
-                scene_feature=feature,
-                steps=self.steps,
-                guidance=self.guidance,
-            )[0].cpu()
-        self.runs += 1
-        kept = torch.zeros(self.window, dtype=torch.bool) if known_mask is None else known_mask[0]
-        self.last_run = WindowRun(motion, kept, frame)
-        new = motion[self.window - n_new :]
-        return self._publish(new, frame, pos[self.window - n_new :, 0])
+    def _known(self, frame: WindowFrame) -> tuple[Tensor, Tensor]:
+        """Published frames inside the window, in its frame: (1, N, 132) and mask (1, N).
 
-    def _known(self, frame: WindowFrame) -> tuple[Tensor | None, Tensor | None]:
-        """Published frames inside the window, in its frame: (1, N, 132) and mask (1, N)."""
-        n_known = min(len(self._published), self.window - self.pending)
-        if n_known == 0:
-            return None, None
+        Given even when nothing is marked (cold start): the sampler then draws the same noise
+        for every window, whichever windows it is batched with.
+        """
         known = torch.zeros(1, self.window, MOTION_DIM)
         mask = torch.zeros(1, self.window, dtype=torch.bool)
-        end = self.window - self.pending
-        world = torch.from_numpy(np.stack(list(self._published)[-n_known:]))
-        known[0, end - n_known : end] = _to_window(world, frame)
-        mask[0, end - n_known : end] = True
+        n_known = min(len(self._published), self.window - self.pending)
+        if n_known > 0:
+            end = self.window - self.pending
+            world = torch.from_numpy(np.stack(list(self._published)[-n_known:]))
+            known[0, end - n_known : end] = _to_window(world, frame)
+            mask[0, end - n_known : end] = True
         return known, mask
 
-    def _publish(
-        self, motion: Tensor, frame: WindowFrame, head_world: np.ndarray
-    ) -> list[PoseFrame]:
+    def _publish(self, motion: Tensor, request: WindowRequest) -> list[PoseFrame]:
         """Window-frame motion (n, 132) → world PoseFrames, root placed by the tracked head."""
         local = rot6d_to_matrix(motion.reshape(-1, NUM_JOINTS, 6))
-        root_world = denormalize_rotations(local[:, 0], frame)
+        root_world = denormalize_rotations(local[:, 0], request.frame)
         local = torch.cat([root_world[:, None], local[:, 1:]], dim=1)
         zero = torch.zeros(len(local), 3)
         _, joints = forward_kinematics(local, zero, self.model.offsets.detach().cpu().float())
-        root = torch.from_numpy(head_world).float() - joints[:, HEAD]
+        root = torch.from_numpy(request.head_world).float() - joints[:, HEAD]
         joints = joints + root[:, None]
         out: list[PoseFrame] = []
-        times = list(self._times)[-len(local) :]
         for i in range(len(local)):
             self._published.append(matrix_to_rot6d(local[i]).reshape(-1).numpy())
             out.append(
@@ -231,7 +315,7 @@ class StreamingSampler:
                     local_rot=local[i].numpy(),
                     root_translation=root[i].numpy(),
                     joints=joints[i].numpy(),
-                    t_capture_ns=times[i],
+                    t_capture_ns=request.times[i],
                 )
             )
             self.frames_out += 1
@@ -263,6 +347,44 @@ class StreamingSampler:
             cache = self._cache = _SceneCache(key, crop + origin, feature)
         points = _points_to_window(torch.from_numpy(cache.world_points), frame)[None]
         return points.float(), cache.feature
+
+
+def sample_batch(requests: Sequence[WindowRequest]) -> list[Tensor]:
+    """Motion (N, 132) on the CPU for each request, from ONE `model.sample` over their windows.
+
+    The requests must share a `batch_key` and come from distinct samplers. Row i's noise comes
+    from request i's generator alone, so each window gets what it would get sampled by itself
+    (up to the rounding of batched matrix products).
+    """
+    if not requests:
+        return []
+    first = requests[0].sampler
+    if any(r.key != first.batch_key for r in requests):
+        raise ValueError("sample_batch needs requests of one batch_key (model, steps, guidance…)")
+    if len({id(r.sampler) for r in requests}) != len(requests):
+        raise ValueError("sample_batch got two requests of one sampler")
+    dev = first.model.offsets.device  # the model may live on a GPU; the rings stay on the CPU
+    with torch.no_grad():
+        motion = first.model.sample(
+            torch.cat([r.features for r in requests]).to(dev),
+            _stack([r.points for r in requests], dev),
+            _stack([r.known for r in requests], dev),
+            _stack([r.known_mask for r in requests], dev),
+            [r.generator for r in requests],
+            scene_feature=_stack([r.scene_feature for r in requests], dev),
+            steps=first.steps,
+            guidance=first.guidance,
+        )
+    return list(motion.cpu().unbind(0))
+
+
+def _stack(parts: list[Tensor | None], dev: torch.device) -> Tensor | None:
+    present = [p for p in parts if p is not None]
+    if not present:
+        return None
+    if len(present) != len(parts):  # equal batch keys rule this out
+        raise ValueError("some windows of the batch lack an input the others have")
+    return torch.cat(present).to(dev)
 
 
 def _points_to_window(world: Tensor, frame: WindowFrame) -> Tensor:
@@ -335,4 +457,13 @@ def run_offline(
     )
 
 
-__all__ = ["OfflineResult", "PoseFrame", "StreamingSampler", "WindowRun", "run_offline"]
+__all__ = [
+    "BatchKey",
+    "OfflineResult",
+    "PoseFrame",
+    "StreamingSampler",
+    "WindowRequest",
+    "WindowRun",
+    "run_offline",
+    "sample_batch",
+]

@@ -25,7 +25,7 @@ import numpy as np
 
 from drivers.assembler import AssembledFrame, RoleFlag
 from model.sampler import PoseFrame
-from service.batching import SessionSampler, WindowRequest, batch_key, run_batch
+from service.batching import BatchKey, SessionSampler, WindowRequest, batch_key, run_batch
 from service.wire import FrameFlag, PublishedFrame
 
 log = logging.getLogger(__name__)
@@ -163,7 +163,7 @@ class ModelWorker:
                     self._fail(job, exc)
 
     def _run(self, work: list[tuple[ModelJob, list[tuple[AssembledFrame, int | None]]]]) -> None:
-        groups: dict[tuple[int, int | None, bool], list[tuple[ModelJob, WindowRequest]]]
+        groups: dict[BatchKey, list[tuple[ModelJob, WindowRequest]]]
         groups = defaultdict(list)
         for job, frames in work:
             try:

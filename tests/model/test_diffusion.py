@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from model.config import DiffusionConfig
-from model.diffusion import Diffusion, apply_guidance, make_betas, respaced_steps
+from model.diffusion import Diffusion, apply_guidance, make_betas, randn, respaced_steps
 
 
 @pytest.mark.parametrize("schedule", ["cosine", "linear"])
@@ -79,6 +79,32 @@ def test_fixed_seed_fixed_result_and_known_frames_kept() -> None:
     torch.testing.assert_close(a[:, :4], known[:, :4])
     with pytest.raises(ValueError, match="together"):
         d.sample(predict, x_init, known=known)
+
+
+def test_one_generator_per_row_makes_each_row_what_it_is_alone() -> None:
+    d = Diffusion(DiffusionConfig(steps=4, t_start=200))
+
+    def predict(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return 0.5 * x_t  # row-wise, and depends on the noise
+
+    x_init, known = torch.randn(2, 10, 6), torch.randn(2, 10, 6)
+    mask = torch.zeros(2, 10, dtype=torch.bool)
+    mask[0, :4] = True
+
+    def gens(*seeds: int) -> list[torch.Generator]:
+        return [torch.Generator().manual_seed(s) for s in seeds]
+
+    both = d.sample(predict, x_init, known=known, known_mask=mask, generator=gens(1, 2))
+    for i, seed in enumerate((1, 2)):
+        row = slice(i, i + 1)
+        alone = d.sample(
+            predict, x_init[row], known=known[row], known_mask=mask[row], generator=gens(seed)
+        )
+        assert torch.equal(both[row], alone)
+    one = torch.Generator().manual_seed(1)
+    assert torch.equal(randn((1, 3, 4), gens(1)), torch.randn(1, 3, 4, generator=one))
+    with pytest.raises(ValueError, match="2 generators for a batch of 3"):
+        randn((3, 4), gens(1, 2))
 
 
 def test_inpainting_feeds_the_noised_known_frames_to_the_network() -> None:

@@ -1,4 +1,6 @@
-"""Streaming sampler: kept frames, window seams, seeds, cold start, scene cache, world placement.
+"""Streaming sampler: kept frames, window seams, seeds, cold start, scene cache, world placement,
+and the public window steps (prepare / sample_batch / finish): a batched pass publishes what each
+session publishes alone.
 
 The seam test needs a model that has learned something: a tiny denoiser is trained (a few
 seconds) on legs swinging with a random phase under static trackers, so only the frames already
@@ -16,10 +18,11 @@ import torch
 
 from model.baseline import Baseline
 from model.batch import Batch
+from model.config import tiny
 from model.metrics import seam_jump_mm
 from model.rotations import matrix_to_rot6d, rot6d_to_matrix
 from model.s2fusion import S2Fusion
-from model.sampler import StreamingSampler, run_offline
+from model.sampler import PoseFrame, StreamingSampler, WindowRequest, run_offline, sample_batch
 from model.scene import Scene
 from model.signals import denormalize_rotations
 from model.skeleton import HEAD
@@ -71,6 +74,14 @@ def _walking(t: int) -> tuple[np.ndarray, np.ndarray]:
     quat[..., 1] = np.sin(yaw / 2)[:, None]
     quat[..., 3] = np.cos(yaw / 2)[:, None]
     return pos, quat
+
+
+def _floor_scene() -> Scene:
+    rng = np.random.default_rng(0)
+    floor = np.column_stack(
+        [rng.uniform(-3, 3, 4000), np.zeros(4000), rng.uniform(-3, 3, 4000)]
+    ).astype(np.float32)
+    return Scene(points=floor, floor_height=0.0)
 
 
 def test_window_seams_jump_less_with_inpainting(trained: S2Fusion) -> None:
@@ -149,12 +160,7 @@ def test_cold_start_indices_times_flush_and_world_placement(trained: S2Fusion) -
 def test_scene_feature_cached_while_the_body_stays() -> None:
     torch.manual_seed(0)
     model = S2Fusion(tiny_config())
-    rng = np.random.default_rng(0)
-    floor = np.column_stack(
-        [rng.uniform(-3, 3, 4000), np.zeros(4000), rng.uniform(-3, 3, 4000)]
-    ).astype(np.float32)
-    scene = Scene(points=floor, floor_height=0.0)
-    sampler = StreamingSampler(model, scene, seed=0)
+    sampler = StreamingSampler(model, _floor_scene(), seed=0)
     pos, quat = _static(16)
     for t in range(16):
         sampler.push(pos[t], quat[t])
@@ -175,3 +181,129 @@ def test_run_offline_accepts_the_baseline() -> None:
     out = run_offline(model, pos, quat)
     assert out.joints.shape == (21, 22, 3) and out.rot6d.shape == (21, 132)
     assert out.seams[-1] == 20  # the flushed tail
+
+
+# --- the public window steps --------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def full_model() -> S2Fusion:
+    """Every part on (prior, PAE, scene) and both guidance losses: all noise and all batch maths."""
+    torch.manual_seed(0)
+    return S2Fusion(tiny()).eval()
+
+
+def _alone(
+    model: S2Fusion, scene: Scene, seed: int, pos: np.ndarray, quat: np.ndarray
+) -> list[PoseFrame]:
+    sampler = StreamingSampler(model, scene, seed=seed)
+    frames = [f for t in range(len(pos)) for f in sampler.push(pos[t], quat[t], t)]
+    return frames + sampler.flush()
+
+
+def test_a_batched_pass_publishes_what_each_session_publishes_alone(full_model: S2Fusion) -> None:
+    scene = _floor_scene()
+    walk, static = _walking(22), _static(18)
+    static[0][:, :, 0] += 0.5  # another place on the floor
+    a = StreamingSampler(full_model, scene, seed=5)
+    b = StreamingSampler(full_model, scene, seed=6)
+    assert a.batch_key == b.batch_key
+    out: dict[int, list[PoseFrame]] = {id(a): [], id(b): []}
+    sizes = []
+    for t in range(22):  # b starts a stride later: cold-start windows batched with warm ones
+        a.add(walk[0][t], walk[1][t], t)
+        if t >= 4:
+            b.add(static[0][t - 4], static[1][t - 4], t - 4)
+        due = [s for s in (a, b) if s.pending >= s.stride] if t < 21 else [a, b]  # then flush
+        requests = [r for r in (s.prepare() for s in due) if r is not None]
+        if requests:
+            sizes.append(len(requests))
+            for r, motion in zip(requests, sample_batch(requests), strict=True):
+                out[id(r.sampler)] += r.sampler.finish(r, motion)
+    assert sizes == [1, 2, 2, 2, 2, 2]
+    for sampler, (pos, quat), seed in ((a, walk, 5), (b, static, 6)):
+        alone = _alone(full_model, scene, seed, pos, quat)
+        batched = out[id(sampler)]
+        assert [f.index for f in batched] == [f.index for f in alone] == list(range(len(pos)))
+        assert [f.t_capture_ns for f in batched] == list(range(len(pos)))
+        # Equal up to float32 rounding: a batched matrix product rounds a row differently (a few
+        # ulp per window, ~6e-7 in the motion), and inpainting carries that into later windows.
+        # A shared generator instead would change the noise: differences of order 0.1.
+        for x, y in zip(batched, alone, strict=True):
+            np.testing.assert_allclose(x.local_rot, y.local_rot, rtol=0, atol=1e-4)
+            np.testing.assert_allclose(x.joints, y.joints, rtol=0, atol=1e-4)
+    # and the seeds matter: the two sessions' noise really is their own
+    other = _alone(full_model, scene, 7, *walk)
+    assert not np.allclose(other[-1].joints, out[id(a)][-1].joints, atol=1e-3)
+
+
+def test_prepare_publishes_nothing_and_finish_takes_only_the_current_request(
+    trained: S2Fusion,
+) -> None:
+    sampler, other = StreamingSampler(trained, seed=0), StreamingSampler(trained, seed=1)
+    assert sampler.prepare() is None and sampler.flush() == []
+    pos, quat = _walking(6)
+    for t in range(6):
+        sampler.add(pos[t], quat[t], 100 + t)
+        other.add(pos[t], quat[t])
+    request = sampler.prepare()
+    assert isinstance(request, WindowRequest)
+    assert (sampler.pending, sampler.frames_out, sampler.runs) == (6, 0, 0)
+    assert (
+        request.n_new == 6 and request.first_index == 0 and request.times == tuple(range(100, 106))
+    )
+    assert request.known_mask is not None and not request.known_mask.any()  # cold start
+    np.testing.assert_array_equal(request.head_world, pos[:, 0])
+    (motion,) = sample_batch([request])
+    assert motion.shape == (trained.cfg.window, 132)
+    with pytest.raises(ValueError, match="motion must be"):
+        sampler.finish(request, motion[:4])
+    other_request = other.prepare()
+    assert other_request is not None
+    with pytest.raises(ValueError, match="current window request"):
+        sampler.finish(other_request, motion)
+    frames = sampler.finish(request, motion)
+    assert [f.index for f in frames] == list(range(6)) and sampler.pending == 0
+    with pytest.raises(ValueError, match="current window request"):
+        sampler.finish(request, motion)  # finished already: never published twice
+    sampler.add(pos[0], quat[0])
+    warm = sampler.prepare()
+    assert warm is not None and warm.known_mask is not None
+    assert int(warm.known_mask.sum()) == 6  # the frames just published are kept
+
+
+def test_sample_batch_refuses_windows_that_cannot_share_a_pass(trained: S2Fusion) -> None:
+    pos, quat = _static(4)
+
+    def request(steps: int | None = None, inpaint: bool = True) -> WindowRequest:
+        s = StreamingSampler(trained, seed=0, steps=steps, inpaint=inpaint)
+        for t in range(4):
+            s.add(pos[t], quat[t])
+        r = s.prepare()
+        assert r is not None
+        return r
+
+    assert sample_batch([]) == []
+    plain = request()
+    with pytest.raises(ValueError, match="batch_key"):
+        sample_batch([plain, request(steps=2)])
+    with pytest.raises(ValueError, match="batch_key"):
+        sample_batch([plain, request(inpaint=False)])
+    again = plain.sampler.prepare()
+    assert again is not None
+    with pytest.raises(ValueError, match="two requests of one sampler"):
+        sample_batch([plain, again])
+    no_known = request(inpaint=False)
+    assert no_known.known is None and no_known.known_mask is None
+
+
+def test_add_refuses_to_overwrite_unpublished_frames(trained: S2Fusion) -> None:
+    sampler = StreamingSampler(trained, seed=0)
+    pos, quat = _static(trained.cfg.window + 1)
+    for t in range(trained.cfg.window):
+        sampler.add(pos[t], quat[t])
+    with pytest.raises(ValueError, match="unpublished"):
+        sampler.add(pos[-1], quat[-1])
+    assert len(sampler.flush()) == trained.cfg.window  # a whole ring published at once
+    sampler.add(pos[-1], quat[-1])
+    assert sampler.pending == 1
