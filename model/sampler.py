@@ -103,7 +103,7 @@ class BatchKey(NamedTuple):
     scene: bool  # scene points given (the penetration guidance needs them for every row)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # identity: it holds arrays and its sampler
 class WindowRequest:
     """One window's model inputs and what `finish` needs, built by `StreamingSampler.prepare`.
 
