@@ -196,3 +196,19 @@ def test_publish_rate_counts_the_last_seconds_per_session() -> None:
     assert rate.fps("b", now_ns=6_000_000_000) == 0.0
     rate.forget(["b"])
     assert rate.fps("a", now_ns=6_000_000_000) == 0.0
+
+
+def test_dashboard_and_its_data_need_a_subscribe_token(tmp_path: Path) -> None:
+    settings = Settings(untrained=True, admin_token=ADMIN, subscribe_token=SUB, data_dir=tmp_path)
+    with TestClient(create_app(settings)) as client:
+        assert client.get("/dashboard").status_code == 401
+        assert client.get("/dashboard?token=wrong-token-1").status_code == 403
+        page = client.get(f"/dashboard?token={SUB}")
+        assert page.status_code == 200 and "<canvas" in page.text
+        # The assets hold no data: a browser loads them without the token.
+        assert client.get("/dashboard/static/view3d.js").status_code == 200
+        assert client.get("/v1/stats").status_code == 401
+        sid = client.post("/v1/sessions", json={"source": "ingest:"}, headers=H).json()["id"]
+        assert client.get(f"/v1/sessions/{sid}/trackers").status_code == 401
+        r = client.get(f"/v1/sessions/{sid}/scene/points?n=10&token={SUB}")
+        assert r.status_code == 200 and len(r.json()["points"]) <= 10
