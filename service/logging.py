@@ -23,7 +23,12 @@ session_context: contextvars.ContextVar[str | None] = contextvars.ContextVar(
     "s2stream_session", default=None
 )
 # Attributes every LogRecord has; anything else came from `extra=` and goes into the JSON.
-_STANDARD = set(vars(logging.LogRecord("", 0, "", 0, "", None, None))) | {"message", "asctime"}
+# (uvicorn adds `color_message`, the message with ANSI colours: noise in a JSON line.)
+_STANDARD = set(vars(logging.LogRecord("", 0, "", 0, "", None, None))) | {
+    "message",
+    "asctime",
+    "color_message",
+}
 
 
 class SessionFilter(logging.Filter):
