@@ -48,8 +48,8 @@ FPS_WINDOW_S = 5.0
 class RollingLatency:
     """Stage latencies (ms) of the last `window_s` seconds, bounded in memory.
 
-    Written from the event loop, read by `/v1/stats` on the loop too; the lock only guards
-    against a scrape thread reading while it is trimmed.
+    Written and read on the event loop (hub publish, WebSocket send, `/v1/stats`); the lock
+    keeps it safe should a caller ever read it from another thread.
     """
 
     def __init__(self, window_s: float = WINDOW_S, max_items: int = 20_000) -> None:
