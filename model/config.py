@@ -218,8 +218,10 @@ def realtime() -> S2FusionConfig:
         scene=SceneConfig(out_dim=128, n_points=1024),
         diffusion=DiffusionConfig(steps=2, t_start=200),
         baseline=BaselineConfig(d_model=128, n_layers=3, n_heads=4, ff_dim=512),
+        # ~5 h of one CPU thread at the s/step measured on this machine (docs/training.md); the
+        # baseline gets the denoiser's step budget (same batch) for a fair comparison.
         train=TrainConfig(
-            steps_pae=1000, steps_prior=4000, steps_denoiser=8000, steps_baseline=4000
+            steps_pae=1000, steps_prior=1500, steps_denoiser=2500, steps_baseline=2500
         ),
     )
 
