@@ -217,8 +217,9 @@ def realtime() -> S2FusionConfig:
         denoiser=DenoiserConfig(d_model=128, n_layers=4, n_heads=4, ff_dim=512),
         scene=SceneConfig(out_dim=128, n_points=1024),
         diffusion=DiffusionConfig(steps=2, t_start=200),
-        baseline=BaselineConfig(d_model=128, n_layers=3, n_heads=4, ff_dim=512),
-        # ~5 h of one CPU thread at the s/step measured on this machine (docs/training.md); the
+        # 4 layers: 0.82 M parameters, close to the denoiser's 0.88 M (a fair comparison).
+        baseline=BaselineConfig(d_model=128, n_layers=4, n_heads=4, ff_dim=512),
+        # ~6 h of one CPU thread at the s/step measured on this machine (docs/training.md); the
         # baseline gets the denoiser's step budget (same batch) for a fair comparison.
         train=TrainConfig(
             steps_pae=1000, steps_prior=1500, steps_denoiser=2500, steps_baseline=2500
