@@ -108,7 +108,12 @@ def test_dashboard_shows_sessions_latency_and_a_live_3d_view(demo: str, tmp_path
             text = row.first.inner_text()
             assert "demo" in text and "replay+hid:" in text and "live" in text
             assert float(row.first.locator("td.fps").inner_text()) > 0
-            assert int(row.first.locator("td.subscribers").inner_text()) >= 1  # the page itself
+            # The page's own pose socket, once a stats poll after it connected has shown it.
+            page.wait_for_function(
+                "document.querySelector('#sessions td.subscribers').textContent !== '0'",
+                timeout=15_000,
+            )
+            assert int(row.first.locator("td.subscribers").inner_text()) >= 1
 
             # A latency figure that updates: the model stage's sample count grows, with values.
             value, n0 = _stage_cells(page, "model_start_to_model_end")
