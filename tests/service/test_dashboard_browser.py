@@ -26,7 +26,11 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-ne
 MAIN = "import sys; from service.cli import main; sys.exit(main(sys.argv[1:]))"
 # The skeleton's colours in view3d.js (bones 255,158,28; joints 255,204,102): reddish-orange
 # with blue low, which neither the grey scene points nor the trackers (red/green/blue) match.
-ORANGE_MASK_JS = """([box, pad]) => {
+# Reads the skeleton's box and the canvas in one JS turn, so the box matches the pixels drawn
+# (frames keep arriving between two Playwright calls).
+ORANGE_MASK_JS = """(pad) => {
+  const state = {...window.s2dash};
+  const box = state.box;
   const src = document.getElementById('view');
   const c = document.createElement('canvas');
   c.width = src.width; c.height = src.height;
@@ -44,7 +48,7 @@ ORANGE_MASK_JS = """([box, pad]) => {
     const orange = d[i] > 200 && d[i + 1] > 100 && d[i + 1] < 230 && d[i + 2] < 150;
     if (orange) on.push(y * src.width + x);
   }
-  return on;
+  return [state, on];
 }"""
 
 
@@ -131,15 +135,15 @@ def test_dashboard_shows_sessions_latency_and_a_live_3d_view(demo: str, tmp_path
 
             # The 3D view: skeleton pixels present, and different once the pose has moved on.
             view = page.locator("#view")
-            state1 = page.evaluate("({...window.s2dash})")
             view.screenshot(path=str(tmp_path / "view-1.png"))
-            mask1 = set(page.evaluate(ORANGE_MASK_JS, [state1["box"], 12]))
+            state1, on1 = page.evaluate(ORANGE_MASK_JS, 12)
+            mask1 = set(on1)
             page.wait_for_function(
                 "(f) => window.s2dash.frames >= f + 20", arg=state1["frames"], timeout=15_000
             )
-            state2 = page.evaluate("({...window.s2dash})")
             view.screenshot(path=str(tmp_path / "view-2.png"))
-            mask2 = set(page.evaluate(ORANGE_MASK_JS, [state2["box"], 12]))
+            state2, on2 = page.evaluate(ORANGE_MASK_JS, 12)
+            mask2 = set(on2)
             page.screenshot(path=str(tmp_path / "dashboard.png"))
             assert state2["lastSeq"] > state1["lastSeq"]
             assert len(mask1) > 30 and len(mask2) > 30, "no skeleton drawn in its region"
