@@ -43,9 +43,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "replay",
         help="play a recording through a fake HID, serial or USB device",
         description="Play a recording's raw samples into a fake device at --speed. For serial, "
-        "a pty is created and its path printed: open it with serial://PATH?protocol=…. For hid "
-        "and usb the fake device lives in this process, so the real driver reads it here and a "
-        "summary is printed.",
+        "a pty is created and its path printed: open it with serial://PATH?protocol=…. For hid, "
+        "where /dev/uhid is writable and hid-tools is installed, a real kernel HID device is "
+        "created (its hid:// URL is printed; any process can open it); otherwise, and for usb, "
+        "the fake device lives in this process, so the real driver reads it here and a summary "
+        "is printed.",
     )
     rep.add_argument("file", type=Path, metavar="FILE", help="recording (.mcap)")
     rep.add_argument("--as", dest="kind", choices=("hid", "serial", "usb"), required=True)
@@ -177,6 +179,15 @@ def run_replay(args: argparse.Namespace) -> int:
     )
     if args.kind == "serial":
         return _replay_serial(args, opts)
+    if args.kind == "hid":
+        from replay.uhid_device import uhid_unavailable_reason
+
+        reason = uhid_unavailable_reason()
+        if reason is None:
+            return _replay_uhid(args, opts)
+        print(
+            f"uhid unavailable ({reason}): using the in-process fake hidapi device", file=sys.stderr
+        )
     summary = asyncio.run(_replay_in_process(args, opts))
     print(json.dumps(summary))
     return 0
@@ -184,25 +195,42 @@ def run_replay(args: argparse.Namespace) -> int:
 
 def _replay_serial(args: argparse.Namespace, opts: Any) -> int:
     from replay.fake_serial import PtyPair
-    from replay.player import Player, SerialSink
+    from replay.player import SerialSink
 
     with PtyPair() as pair:
         print(f"serial://{pair.path}?protocol={args.protocol}", flush=True)
-        player = Player(args.file, SerialSink(pair, args.protocol), opts).start()
-        deadline = None if args.duration is None else time.monotonic() + args.duration
-        try:
-            while not player.join(0.2):
-                if deadline is not None and time.monotonic() >= deadline:
-                    break
-        except KeyboardInterrupt:
-            pass
-        player.stop()
-        player.join(2)
+        _play_until_done(args, opts, SerialSink(pair, args.protocol))
+    return 0
+
+
+def _replay_uhid(args: argparse.Namespace, opts: Any) -> int:
+    from replay.uhid_device import UhidSink
+
+    vid, pid = 0x1209, 0x0001  # pid.codes test ids: no profile, identity transform
+    with UhidSink(vid, pid) as sink:
+        print(f"hid://{vid:04x}:{pid:04x}", flush=True)
+        _play_until_done(args, opts, sink)
+    return 0
+
+
+def _play_until_done(args: argparse.Namespace, opts: Any, sink: Any) -> None:
+    """Plays into a device other processes open; summary on stderr (stdout carries the URL)."""
+    from replay.player import Player
+
+    player = Player(args.file, sink, opts).start()
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    try:
+        while not player.join(0.2):
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+    except KeyboardInterrupt:
+        pass
+    player.stop()
+    player.join(2)
     print(
         json.dumps({"sent": player.sent, "dropped": player.dropped, "passes": player.passes}),
         file=sys.stderr,
     )
-    return 0
 
 
 async def _replay_in_process(args: argparse.Namespace, opts: Any) -> dict:
