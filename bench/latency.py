@@ -81,14 +81,14 @@ async def _receive(stream: PoseStream, warm_until: float, out: dict[str, list[fl
 
 
 def _run_level(
-    rest: RestClient, pid: int, n: int, seconds: float, warmup: float, guidance: bool
+    rest: RestClient, pid: int, n: int, seconds: float, warmup: float, sampler: dict[str, Any]
 ) -> dict[str, Any]:
     ids = [
         rest.create_session(
             {
                 "source": f"replay+hid:{RECORDING}?loop=1&jitter_ms=3&seed={i}",
                 "scene": "simple_room",
-                "sampler": {"guidance": guidance},
+                "sampler": sampler,
             }
         )["id"]
         for i in range(n)
@@ -144,7 +144,14 @@ def main() -> int:
     p.add_argument("--warmup", type=float, default=4.0)
     p.add_argument("--no-guidance", action="store_true", help="sampler guidance off (not default)")
     p.add_argument("--max-batch", type=int, default=None, help="server max_batch (default 4)")
+    p.add_argument("--stride", type=int, default=None, help="sampler stride (default: config's)")
+    p.add_argument("--steps", type=int, default=None, help="sampler K steps (default: config's)")
     args = p.parse_args()
+    sampler: dict[str, Any] = {"guidance": not args.no_guidance}
+    if args.stride is not None:
+        sampler["stride"] = args.stride
+    if args.steps is not None:
+        sampler["steps"] = args.steps
     port = _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="s2bench-"))
     env = dict(os.environ, S2STREAM_DATA_DIR=str(tmp), S2STREAM_MAX_SESSIONS="16")
@@ -170,8 +177,7 @@ def main() -> int:
                 time.sleep(0.1)
         status = rest.request("GET", "/v1/status")
         levels = [
-            _run_level(rest, proc.pid, n, args.seconds, args.warmup, not args.no_guidance)
-            for n in args.sessions
+            _run_level(rest, proc.pid, n, args.seconds, args.warmup, sampler) for n in args.sessions
         ]
     finally:
         proc.terminate()
@@ -186,6 +192,7 @@ def main() -> int:
                 "input": "demo.mcap via replay+hid (fake HID hub, real HID driver), 90 Hz, "
                 "jitter 3 ms",
                 "guidance": not args.no_guidance,
+                "sampler": sampler,
                 "max_batch": args.max_batch or 4,
                 "seconds_per_level": args.seconds,
                 "cpu_count": os.cpu_count(),
