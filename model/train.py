@@ -316,7 +316,11 @@ def _save(model: Model, state: dict, data: WindowDataset, out: Path) -> None:
         data=data.describe(),
         meta={"done": list(state["done"]), "steps": dict(state["steps"])},
     )
-    torch.save(state, out / f"{model.kind}.state.pt")
+    # Temp file then rename, like the checkpoint: a kill mid-write must not truncate the state.
+    state_path = out / f"{model.kind}.state.pt"
+    tmp = state_path.with_name(state_path.name + ".tmp")
+    torch.save(state, tmp)
+    tmp.replace(state_path)
 
 
 def _append(path: Path, part: str, step: int, split: str, loss: float, logs: dict) -> None:
