@@ -8,6 +8,8 @@ One `S2FusionConfig` holds every part; `paper()` has the sizes of the paper (for
 from __future__ import annotations
 
 import dataclasses
+import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar, get_type_hints
 
@@ -157,6 +159,33 @@ class S2FusionConfig:
 
 
 T = TypeVar("T")
+
+
+def with_overrides(cfg: S2FusionConfig, pairs: Sequence[str]) -> S2FusionConfig:
+    """`cfg` with `KEY=VALUE` settings applied, e.g. `use_scene=false`, `guidance.beta=0.02`.
+
+    Values are JSON (true/false, numbers, "strings"; a bare word is taken as a string), checked
+    against the field's type like a config file.
+    """
+    data = cfg.to_dict()
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"config override {pair!r}: expected KEY=VALUE")
+        *parents, leaf = key.split(".")
+        node = data
+        for name in parents:
+            child = node.get(name)
+            if not isinstance(child, dict):
+                raise ValueError(f"config override {pair!r}: no section {name!r}")
+            node = child
+        if leaf not in node or isinstance(node[leaf], dict):
+            raise ValueError(f"config override {pair!r}: no setting {key!r}")
+        try:
+            node[leaf] = json.loads(raw)
+        except json.JSONDecodeError:
+            node[leaf] = raw
+    return S2FusionConfig.from_dict(data)
 
 
 def _build(cls: type[T], data: Any, where: str) -> T:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -94,7 +95,8 @@ class MotionCache:
         return int(self.clip_start[c + 1] - self.clip_start[c])
 
     def save(self, path: Path) -> None:
-        tmp = path.with_name(path.name + ".tmp.npz")
+        # A per-process temporary name: two trainings may build the same cache at once.
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp.npz")
         np.savez(
             tmp,
             local6d=self.local6d,
@@ -324,13 +326,21 @@ class WindowDataset:
         }
 
     def sample(
-        self, split: str, batch_size: int, rng: np.random.Generator, *, scene: bool | None = None
+        self,
+        split: str,
+        batch_size: int,
+        rng: np.random.Generator,
+        *,
+        scene: bool | None = None,
+        offset: bool = False,
     ) -> Batch:
+        """Random windows of a split; offset: the random vertical world offset even without a
+        scene (the no-scene ablation must see the augmentations the full denoiser sees)."""
         index = self.train if split == "train" else self.val
         if len(index) == 0:
             raise ValueError(f"no {split} windows")
         pick = rng.integers(len(index), size=batch_size)
-        return self.batch(index.clip[pick], index.start[pick], rng, scene=scene)
+        return self.batch(index.clip[pick], index.start[pick], rng, scene=scene, offset=offset)
 
     def batch(
         self,
@@ -340,9 +350,11 @@ class WindowDataset:
         *,
         scene: bool | None = None,
         augment: bool = True,
+        offset: bool = False,
     ) -> Batch:
         """The windows starting at `starts` of `clips`, in the window frame. augment=False keeps
-        the captured world (no yaw, no offset; the scene still gets seeded furniture)."""
+        the captured world (no yaw, no offset; the scene still gets seeded furniture); offset:
+        draw the vertical world offset also when there is no scene."""
         cfg = self.cfg
         n = cfg.window
         with_scene = cfg.use_scene if scene is None else scene
@@ -352,7 +364,7 @@ class WindowDataset:
         mask = torch.from_numpy(rel >= 0)
         local = rot6d_to_matrix(self._local6d[frame].reshape(*frame.shape, NUM_JOINTS, 6))
         g_rot, joints = forward_kinematics(local, self._root[frame], self.offsets)
-        yaw, dy, points = self._world(joints.numpy(), rng, with_scene, augment)
+        yaw, dy, points = self._world(joints.numpy(), rng, with_scene, augment, offset)
         turn = yaw_matrix(torch.from_numpy(yaw).float())[:, None, None]  # (B, 1, 1, 3, 3)
         g_rot = turn @ g_rot
         joints = (turn @ joints.unsqueeze(-1)).squeeze(-1)
@@ -383,10 +395,15 @@ class WindowDataset:
         )
 
     def _world(
-        self, joints: np.ndarray, rng: np.random.Generator, with_scene: bool, augment: bool
+        self,
+        joints: np.ndarray,
+        rng: np.random.Generator,
+        with_scene: bool,
+        augment: bool,
+        offset: bool = False,
     ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray] | None]:
-        """Per window: world yaw, vertical offset (with scenes only), and the scene crop in the
-        moved world (not yet normalised: the caller subtracts the window origin)."""
+        """Per window: world yaw, vertical offset (with a scene, or when `offset`), and the scene
+        crop in the moved world (not yet normalised: the caller subtracts the window origin)."""
         b = len(joints)
         synth = (
             self.synthesis
@@ -394,10 +411,11 @@ class WindowDataset:
             else replace(self.synthesis, world_offset=0.0, random_yaw=False)
         )
         if not with_scene:
-            # No vertical offset without a scene: nothing would tell the model where the floor
-            # went, and the service's calibrated world keeps the floor where it was captured.
+            # By default no vertical offset without a scene: nothing would tell the model where
+            # the floor went (the PAE, prior and baseline learn the captured height).
             yaw = rng.uniform(-np.pi, np.pi, b) if synth.random_yaw else np.zeros(b)
-            return yaw, np.zeros(b), None
+            w = synth.world_offset if offset else 0.0
+            return yaw, rng.uniform(-w, w, b) if w > 0 else np.zeros(b), None
         sc = self.cfg.scene
         yaw, dy, points = np.zeros(b), np.zeros(b), []
         for i in range(b):

@@ -16,11 +16,11 @@ import json
 import sys
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import torch
@@ -64,6 +64,13 @@ class LoopSettings:
     data_threads: int = 0  # >0: build the next batches in background threads (GPU training)
 
 
+class Draw(NamedTuple):
+    """How a part's batches are drawn: with scene crops, with the vertical world offset."""
+
+    scene: bool
+    offset: bool
+
+
 def parts_of(part: PartArg) -> tuple[Part, ...]:
     if part == "all":
         return PARTS
@@ -85,12 +92,16 @@ def train(
     batch_size: int | None = None,
     loop: LoopSettings = LoopSettings(),
     log: Log = _stderr,
+    init_from: str | Path | None = None,
+    init_parts: Sequence[Part] = ("pae", "prior"),
 ) -> TrainResult:
     """Train `part` ("all": pae, prior, denoiser, then the baseline) and write checkpoints to out.
 
     steps: per part (default: the config's `train.steps_<part>`); resume: continue from the
     checkpoint and state in `out` (its config wins over `config`); without it an existing
-    checkpoint in `out` is an error rather than silently overwritten.
+    checkpoint in `out` is an error rather than silently overwritten. init_from: a fresh S²Fusion
+    starts with `init_parts` (and the feature statistics) copied from this checkpoint and counted
+    as trained — an ablation that changes only the denoiser reuses the full model's PAE and prior.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -111,6 +122,8 @@ def train(
     for p in parts:
         kind = _kind(p)
         model, state = _open(kind, out, config, data, seed, log)
+        if init_from is not None and kind == "s2fusion" and not state["done"]:
+            _init_parts(model, state, Path(init_from), init_parts, log)
         if p == "denoiser" and "pae" not in state["done"] and model.cfg.use_pae:
             log("[denoiser] warning: the PAE is untrained; train 'pae' first (or 'all')")
         total = steps if steps is not None else _config_steps(model.cfg, p)
@@ -206,12 +219,14 @@ def _train_part(
     if start:
         log(f"[{part}] resuming at step {start}/{total}")
     scene = part == "denoiser" and cfg.use_scene
+    # The denoiser always sees the vertical world offset, with or without a scene (ablation).
+    draw = Draw(scene=scene, offset=part == "denoiser")
     pid = PARTS.index(part)
-    val = _val_batches(data, bs, seed, pid, scene, loop.val_batches, log, part)
+    val = _val_batches(data, bs, seed, pid, draw, loop.val_batches, log, part)
     warm = max(1, loop.warmup)  # independent of total, so a resumed run keeps the same schedule
     t0, last = time.monotonic(), start
     step = start
-    batches = _batches(data, bs, seed, pid, scene, range(start + 1, total + 1), loop.data_threads)
+    batches = _batches(data, bs, seed, pid, draw, range(start + 1, total + 1), loop.data_threads)
     for step, batch in zip(range(start + 1, total + 1), batches, strict=True):
         torch.manual_seed(seed * 10_000_019 + pid * 1_000_003 + step)
         model.train()
@@ -254,7 +269,7 @@ def _batches(
     bs: int,
     seed: int,
     pid: int,
-    scene: bool,
+    draw: Draw,
     steps: range,
     threads: int,
 ) -> Iterator[Batch]:
@@ -262,7 +277,8 @@ def _batches(
     sequence is the same inline or prefetched by `threads` background threads."""
 
     def make(step: int) -> Batch:
-        return data.sample("train", bs, np.random.default_rng((seed, pid, step)), scene=scene)
+        rng = np.random.default_rng((seed, pid, step))
+        return data.sample("train", bs, rng, scene=draw.scene, offset=draw.offset)
 
     if threads <= 0:
         yield from (make(s) for s in steps)
@@ -285,7 +301,7 @@ def _val_batches(
     bs: int,
     seed: int,
     pid: int,
-    scene: bool,
+    draw: Draw,
     n: int,
     log: Log,
     part: str,
@@ -294,7 +310,7 @@ def _val_batches(
         log(f"[{part}] no validation windows: validation skipped")
         return []
     rng = np.random.default_rng((seed, pid, 10**9))
-    return [data.sample("val", bs, rng, scene=scene) for _ in range(n)]
+    return [data.sample("val", bs, rng, scene=draw.scene, offset=draw.offset) for _ in range(n)]
 
 
 def _validate(
@@ -309,12 +325,36 @@ def _validate(
     return total / len(batches)
 
 
+def _init_parts(model: Model, state: dict, source: Path, parts: Sequence[Part], log: Log) -> None:
+    """Copy `parts`' weights and the feature statistics from the checkpoint `source`."""
+    if not isinstance(model, S2Fusion):
+        raise ValueError("init_from applies to the S²Fusion model only")
+    src, meta = load_checkpoint(source)
+    if not isinstance(src, S2Fusion):
+        raise ValueError(f"{source}: not an S²Fusion checkpoint (kind {meta.get('kind')!r})")
+    for part in parts:
+        mine, theirs = getattr(model, part).state_dict(), getattr(src, part).state_dict()
+        bad = [k for k in mine if k not in theirs or theirs[k].shape != mine[k].shape]
+        if bad:
+            raise ValueError(
+                f"{source}: part {part!r} does not fit this config (e.g. {bad[0]!r}); "
+                "it must have been trained with the same sizes and conditioning"
+            )
+        getattr(model, part).load_state_dict(theirs)
+        state["done"].append(part)
+        state["steps"][part] = int(meta.get("meta", {}).get("steps", {}).get(part, 0))
+    model.set_feature_stats(src.feat_mean.clone(), src.feat_std.clone())
+    state["init_from"] = {"file": str(source), "sha256": meta.get("sha256"), "parts": list(parts)}
+    log(f"[s2fusion] {', '.join(parts)} and feature statistics copied from {source}")
+
+
 def _save(model: Model, state: dict, data: WindowDataset, out: Path) -> None:
+    extra = {"init_from": state["init_from"]} if "init_from" in state else {}
     save_checkpoint(
         out / f"{model.kind}.pt",
         model,
         data=data.describe(),
-        meta={"done": list(state["done"]), "steps": dict(state["steps"])},
+        meta={"done": list(state["done"]), "steps": dict(state["steps"]), **extra},
     )
     # Temp file then rename, like the checkpoint: a kill mid-write must not truncate the state.
     state_path = out / f"{model.kind}.state.pt"

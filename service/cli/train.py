@@ -58,6 +58,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)"
     )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="change a config setting (repeatable), e.g. --set use_scene=false for an ablation; "
+        "dotted keys reach sections (guidance.beta=0.02); ignored on --resume of a checkpoint",
+    )
+    p.add_argument(
+        "--init-from",
+        type=Path,
+        default=None,
+        metavar="CKPT",
+        help="start a fresh S²Fusion with --init-parts copied from this checkpoint (e.g. an "
+        "ablation's denoiser on the full model's PAE and prior)",
+    )
+    p.add_argument(
+        "--init-parts",
+        default="pae,prior",
+        help="comma-separated parts copied by --init-from (default: %(default)s)",
+    )
     p.add_argument("--log-every", type=int, default=20, help="steps between progress lines")
     p.add_argument("--val-every", type=int, default=200, help="steps between validations")
     p.add_argument("--ckpt-every", type=int, default=500, help="steps between checkpoints")
@@ -67,7 +89,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from model.config import get_config
+    from model.config import get_config, with_overrides
     from model.dataset import WindowDataset, build_cache
     from model.train import LoopSettings, train
 
@@ -75,7 +97,13 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None and value <= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
-    cfg = get_config(args.config)
+    cfg = with_overrides(get_config(args.config), args.overrides)
+    init_parts = tuple(x.strip() for x in args.init_parts.split(",") if x.strip())
+    unknown = sorted(set(init_parts) - {"pae", "prior", "denoiser"})
+    if unknown:
+        raise ValueError(f"--init-parts: unknown part(s) {unknown}; expected pae, prior, denoiser")
+    if args.init_from is not None and not args.init_from.is_file():
+        raise ValueError(f"--init-from: no checkpoint at {args.init_from}")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     cache = build_cache(
@@ -101,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
         steps=args.steps,
         batch_size=args.batch_size,
         loop=loop,
+        init_from=args.init_from,
+        init_parts=init_parts,  # checked above
     )
     for kind, path in result.checkpoints.items():
         print(f"{kind}: {path}")

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from model.batch import Batch
-from model.config import CONFIGS, S2FusionConfig, get_config, paper, realtime
+from model.config import CONFIGS, S2FusionConfig, get_config, paper, realtime, with_overrides
 
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))
@@ -74,3 +74,19 @@ def test_batch_checks_shapes_and_collates() -> None:
         Batch(b.features, torch.zeros(2, 5, 131), b.joints, b.root, None, b.mask)
     with pytest.raises(ValueError, match=r"Batch\.mask: expected dtype bool"):
         Batch(b.features, b.motion, b.joints, b.root, None, b.mask.float())
+
+
+def test_overrides_set_nested_settings_and_reject_unknown_keys() -> None:
+    cfg = with_overrides(get_config("realtime"), ["use_scene=false", "guidance.beta=0.02"])
+    assert cfg.use_scene is False and cfg.guidance.beta == 0.02
+    assert get_config("realtime").use_scene is True  # the named config is untouched
+    for bad, msg in [
+        ("use_scen=false", "no setting 'use_scen'"),
+        ("guidance=1", "no setting 'guidance'"),
+        ("nope.x=1", "no section 'nope'"),
+        ("use_scene=3", "expected a boolean"),
+        ("stride=0", "stride must be"),
+        ("stride", "expected KEY=VALUE"),
+    ]:
+        with pytest.raises(ValueError, match=msg):
+            with_overrides(cfg, [bad])

@@ -164,6 +164,14 @@ def test_world_offset_moves_floor_and_body_together(cache: MotionCache) -> None:
     plain = ds.batch(clips, starts, np.random.default_rng(3), scene=False, augment=False)
     assert torch.allclose(turned.joints[..., 1], plain.joints[..., 1], atol=1e-5)
     assert not torch.allclose(turned.features, plain.features, atol=1e-3)  # yaw did change
+    # offset=True (the no-scene ablation's denoiser) draws the vertical offset without a scene.
+    lifted = ds.batch(clips, starts, np.random.default_rng(3), scene=False, offset=True)
+    assert lifted.scene_points is None
+    lift = (lifted.joints[..., 1] - plain.joints[..., 1]).mean(dim=(1, 2))
+    assert lift.abs().max() > 0.01 and lift.abs().max() <= 0.5 + 1e-5
+    assert torch.allclose(
+        lifted.joints[..., 1] - plain.joints[..., 1], lift[:, None, None], atol=1e-4
+    )
 
 
 def test_real_bandai_clips_are_labelled_and_split_by_stratum(

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from model.checkpoint import load_checkpoint
-from model.config import get_config
+from model.config import get_config, with_overrides
 from model.dataset import MotionCache, WindowDataset, build_cache
 from model.train import LoopSettings, parts_of, train
 from service.cli import main
@@ -121,3 +121,36 @@ def test_smoke_train_every_part_then_evaluate(tmp_path: Path) -> None:
         assert z["pred_rot6d"].shape == z["gt_rot6d"].shape == (t, 22, 6)
         assert z["file_names"].tolist() == ["02_01.amc.gz"] and float(z["fps"]) == 30.0
         assert np.isfinite(z["pred_joints"]).all()
+
+
+def test_init_from_copies_pae_and_prior_for_an_ablation(
+    data: WindowDataset, tmp_path: Path
+) -> None:
+    full, ablation = tmp_path / "full", tmp_path / "no-scene"
+    cfg = get_config("tiny")
+    train("pae", data, cfg, full, steps=2, loop=QUIET, log=lambda m: None)
+    train("prior", data, cfg, full, steps=2, loop=QUIET, log=lambda m: None, resume=True)
+    src, _ = load_checkpoint(full / "s2fusion.pt")
+    no_scene = with_overrides(cfg, ["use_scene=false", "name=tiny-no-scene"])
+    logs: list[str] = []
+    train(
+        "denoiser", data, no_scene, ablation, steps=2, loop=QUIET, log=logs.append,
+        init_from=full / "s2fusion.pt",
+    )  # fmt: skip
+    model, meta = load_checkpoint(ablation / "s2fusion.pt")
+    assert model.cfg.use_scene is False and model.scene_encoder is None
+    assert meta["meta"]["done"] == ["pae", "prior", "denoiser"]
+    assert meta["meta"]["steps"] == {"pae": 2, "prior": 2, "denoiser": 2}
+    assert meta["meta"]["init_from"]["parts"] == ["pae", "prior"]
+    for part in ("pae", "prior"):
+        for k, v in getattr(src, part).state_dict().items():
+            assert torch.equal(getattr(model, part).state_dict()[k], v), (part, k)
+    assert torch.equal(model.feat_std, src.feat_std)
+    assert any("copied from" in m for m in logs)
+    # A part trained with other conditioning does not fit: a clear error, not a silent copy.
+    no_pae = with_overrides(cfg, ["use_pae=false"])
+    with pytest.raises(ValueError, match="does not fit this config"):
+        train(
+            "denoiser", data, no_pae, tmp_path / "bad", steps=1, loop=QUIET, log=lambda m: None,
+            init_from=full / "s2fusion.pt",
+        )  # fmt: skip
