@@ -77,10 +77,11 @@ class SessionManager:
             raise ValueError(f"session limit reached ({self.settings.max_sessions})")
         model = await asyncio.to_thread(self.models.resolve, req.checkpoint)
         cfg = model.model.cfg
-        stride = req.sampler.stride
+        opts, st = req.sampler, self.settings
+        stride = opts.stride if opts.stride is not None else st.sampler_stride
         if stride is not None and not 1 <= stride < cfg.window:
             raise ValueError(f"sampler.stride must be in [1, {cfg.window - 1}], got {stride}")
-        steps = req.sampler.steps
+        steps = opts.steps if opts.steps is not None else st.sampler_steps
         if steps is not None and steps > cfg.diffusion.t_start:
             raise ValueError(f"sampler.steps must be ≤ {cfg.diffusion.t_start}, got {steps}")
         scene_ref = req.scene or ("floor" if model.model.uses_scene else None)
@@ -101,7 +102,7 @@ class SessionManager:
             scene_id=entry.id if entry else None,
             steps=steps,
             stride=stride,
-            guidance=req.sampler.guidance,
+            guidance=opts.guidance if opts.guidance is not None else st.sampler_guidance,
             seed=self.settings.seed if req.sampler.seed is None else req.sampler.seed,
             calibration=cal,
             name=req.name,

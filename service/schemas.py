@@ -10,9 +10,15 @@ from pydantic import BaseModel, ConfigDict, Field
 class SamplerOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    steps: int | None = Field(default=None, ge=1, le=1000, description="respaced diffusion steps")
-    stride: int | None = Field(default=None, ge=1, description="frames published per window run")
-    guidance: bool = True
+    steps: int | None = Field(
+        default=None, ge=1, le=1000, description="respaced diffusion steps (default: settings)"
+    )
+    stride: int | None = Field(
+        default=None, ge=1, description="frames published per window run (default: settings)"
+    )
+    guidance: bool | None = Field(
+        default=None, description="penetration and phase guidance on/off (default: settings)"
+    )
     seed: int | None = None
 
 

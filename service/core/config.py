@@ -50,6 +50,13 @@ class Settings(BaseSettings):
     # Hub: per-subscriber queue (latest frame wins past it) and the resume buffer.
     subscriber_queue: int = Field(default=8, ge=1)
     resume_frames: int = Field(default=300, ge=0)
+    # Sampler defaults for sessions that do not set them (None: the checkpoint config's). Stride 1
+    # publishes every frame as soon as it is assembled; one respaced step without guidance keeps
+    # one window inside the 33 ms frame budget on two CPU cores (bench/latency.py). These are the
+    # settings of the model card's "streaming (service)" row.
+    sampler_stride: int | None = Field(default=1, ge=1)
+    sampler_steps: int | None = Field(default=1, ge=1)
+    sampler_guidance: bool = False
     # Worker: frames a session may have waiting for the model before the oldest are dropped.
     max_model_backlog: int = Field(default=40, ge=1)
     # Most session windows stacked into one forward pass (1: every window on its own).

@@ -48,6 +48,18 @@ def test_auth_reasons_are_json(client: TestClient) -> None:
     assert client.get("/healthz").json() == {"status": "ok"}
 
 
+def test_sampler_defaults_come_from_settings_and_requests_override_them(
+    client: TestClient,
+) -> None:
+    plain = client.post("/v1/sessions", json={"source": "ingest:"}, headers=_h(ADMIN)).json()
+    assert plain["sampler"] == {"steps": 1, "stride": 1, "guidance": False}
+    body = {"source": "ingest:", "sampler": {"steps": 2, "stride": 10, "guidance": True}}
+    own = client.post("/v1/sessions", json=body, headers=_h(ADMIN)).json()
+    assert own["sampler"] == {"steps": 2, "stride": 10, "guidance": True}
+    for sid in (plain["id"], own["id"]):
+        assert client.delete(f"/v1/sessions/{sid}", headers=_h(ADMIN)).status_code == 204
+
+
 def test_session_lifecycle_and_listing(client: TestClient) -> None:
     r = client.post("/v1/sessions", json={"source": "ingest:", "name": "a"}, headers=_h(ADMIN))
     assert r.status_code == 201, r.text
