@@ -1,4 +1,4 @@
-"""Which model the service runs: a checkpoint file, the newest shipped `checkpoints/*.pt`, or,
+"""Which model the service runs: a checkpoint file, the shipped `checkpoints/s2fusion.pt`, or,
 for development only and only when asked (`--untrained`), a randomly initialised `realtime` model
 with a fixed seed. An untrained model is never silent: every hello, status and frame says so.
 """
@@ -58,14 +58,13 @@ class LoadedModel:
         }
 
 
+SHIPPED_NAME = "s2fusion.pt"  # the model card's model; baseline.pt beside it is for the report
+
+
 def shipped_checkpoint(directory: Path) -> Path | None:
-    """The newest `*.pt` in the checkpoints directory, if any."""
-    found = (
-        sorted(directory.glob("*.pt"), key=lambda p: p.stat().st_mtime)
-        if directory.is_dir()
-        else []
-    )
-    return found[-1] if found else None
+    """`s2fusion.pt` in the checkpoints directory, if it is there."""
+    path = directory / SHIPPED_NAME
+    return path if path.is_file() else None
 
 
 def untrained_model(config: str = "realtime", seed: int = 0) -> LoadedModel:

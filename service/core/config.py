@@ -34,7 +34,7 @@ class Settings(BaseSettings):
     subscribe_token: str | None = None
     admin_token: str | None = None
     dev_open_loopback: bool = True
-    # Model: a checkpoint file; else the newest checkpoints/*.pt; else refuse unless `untrained`.
+    # Model: a checkpoint file; else checkpoints/s2fusion.pt; else refuse unless `untrained`.
     checkpoint: Path | None = None
     checkpoint_dir: Path = ROOT / "checkpoints"
     untrained: bool = False
