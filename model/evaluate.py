@@ -14,6 +14,7 @@ scene-awareness check: a model that reads the floor from the scene is unaffected
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from collections.abc import Callable, Sequence
@@ -27,10 +28,11 @@ import torch
 from model.baseline import Baseline
 from model.data.readers import find_mocap_files, read_mocap
 from model.data.retarget import retarget
+from model.eval_batch import DEFAULT_SETTINGS, ClipJob, InferenceSettings, resolved, run_batched
 from model.metrics import compute_all
 from model.rotations import matrix_to_rot6d
 from model.s2fusion import S2Fusion
-from model.sampler import run_offline
+from model.sampler import OfflineResult
 from model.scene import Scene
 from model.scene_synthesis import EVAL_SYNTHESIS, synthesize_scene, with_offset
 from model.skeleton import NUM_JOINTS
@@ -64,6 +66,134 @@ class FileResult:
     gt_joints: np.ndarray
     pred_rot6d: np.ndarray  # (T, 22, 6) local, joint 0 global
     gt_rot6d: np.ndarray
+    per_joint_mpjpe_mm: np.ndarray  # (22,) mean over the clip's frames
+
+
+@dataclass
+class GroundTruth:
+    """A retargeted clip: joints (T, 22, 3) world, local rotations (T, 22, 3, 3) (joint 0
+    global), and its head/wrist poses as the tracker signal (T, 3, 3) / (T, 3, 4)."""
+
+    name: str
+    joints: np.ndarray
+    local_rot: np.ndarray
+    tracker_pos: np.ndarray
+    tracker_quat: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.joints)
+
+
+def load_ground_truth(
+    path: str | Path, fps: float = 30.0, asf: str | Path | None = None
+) -> GroundTruth:
+    """Read → retarget (SMPL-22 at `fps`) → ground truth, once per clip for any number of runs."""
+    path = Path(path)
+    is_amc = path.name.lower().endswith((".amc", ".amc.gz"))
+    clip = retarget(read_mocap(path, asf=asf if is_amc else None), target_fps=fps)
+    _, joints = clip.fk()
+    tpos, tquat = clip.tracker_poses()
+    return GroundTruth(path.name, joints, clip.local_matrix, tpos, tquat)
+
+
+def clip_scene(
+    gt: GroundTruth, scene: Scene | None = None, world_offset: float = 0.0, seed: int = 0
+) -> Scene:
+    """The evaluation scene of a clip (a given one, or synthesized from its motion and seed),
+    lifted by `world_offset` together with the motion (`lifted`)."""
+    if scene is None:
+        synth = synthesize_scene(gt.joints, np.random.default_rng(seed), EVAL_SYNTHESIS)
+        return with_offset(synth, world_offset).scene
+    return _moved(scene, world_offset)
+
+
+def lifted(gt: GroundTruth, world_offset: float) -> GroundTruth:
+    if world_offset == 0.0:
+        return gt
+    lift = np.array([0.0, world_offset, 0.0])
+    return dataclasses.replace(
+        gt, joints=gt.joints + lift, tracker_pos=gt.tracker_pos + lift.astype(gt.tracker_pos.dtype)
+    )
+
+
+def score(gt: GroundTruth, out: OfflineResult, scene: Scene, fps: float) -> FileResult:
+    """Metrics of one clip's sampler output against its (lifted) ground truth."""
+    if len(out.joints) != gt.num_frames:
+        raise ValueError(
+            f"{gt.name}: sampler returned {len(out.joints)} frames for {gt.num_frames}"
+        )
+    metrics = compute_all(
+        pred_joints=out.joints,
+        gt_joints=gt.joints,
+        pred_rot=out.local_rot,
+        gt_rot=gt.local_rot,
+        fps=fps,
+        floor_height=scene.floor_height,
+        signed_distance=_sdf(scene),
+        seams=out.seams,
+    )
+    per_joint = np.linalg.norm(out.joints - gt.joints, axis=-1).mean(axis=0) * 1000.0
+    return FileResult(
+        name=gt.name,
+        metrics=metrics,
+        pred_joints=out.joints.astype(np.float32),
+        gt_joints=gt.joints.astype(np.float32),
+        pred_rot6d=_rot6d(out.local_rot),
+        gt_rot6d=_rot6d(gt.local_rot),
+        per_joint_mpjpe_mm=per_joint,
+    )
+
+
+def evaluate_clips(
+    model: S2Fusion | Baseline,
+    clips: Sequence[GroundTruth],
+    *,
+    mode: Mode = "streaming",
+    settings: InferenceSettings = DEFAULT_SETTINGS,
+    scene: Scene | None = None,
+    world_offset: float = 0.0,
+    seed: int = 0,
+    batch: int = 32,
+    on_done: Callable[[int, FileResult], None] | None = None,
+) -> list[FileResult]:
+    """Every clip through the batched streaming sampler (`model.eval_batch`); offline mode sets
+    stride = window. The model's config should already carry `settings` (`eval_batch.apply`)."""
+    if mode not in ("streaming", "offline"):
+        raise ValueError(f"unknown mode {mode!r}; expected 'streaming' or 'offline'")
+    if mode == "offline":
+        settings = dataclasses.replace(settings, stride=model.cfg.window)
+    scenes = [clip_scene(gt, scene, world_offset, seed) for gt in clips]
+    moved = [lifted(gt, world_offset) for gt in clips]
+    # The baseline ignores the scene: no crops for it (its results do not change).
+    jobs = [
+        ClipJob(gt.tracker_pos, gt.tracker_quat, sc if isinstance(model, S2Fusion) else None)
+        for gt, sc in zip(moved, scenes, strict=True)
+    ]
+    results: list[FileResult | None] = [None] * len(clips)
+
+    def done(i: int, out: OfflineResult) -> None:
+        results[i] = score(moved[i], out, scenes[i], model.cfg.fps)
+        if on_done is not None:
+            on_done(i, results[i])  # type: ignore[arg-type]
+
+    run_batched(model, jobs, settings, seed=seed, batch=batch, on_done=done)
+    return [r for r in results if r is not None]
+
+
+def summarize(results: Sequence[FileResult]) -> dict[str, object]:
+    """Frame-weighted overall metrics, per-joint MPJPE and per-file metrics."""
+    frames = np.array([len(r.gt_joints) for r in results], dtype=np.float64)
+    keys = sorted(set.intersection(*(set(r.metrics) for r in results)))
+    overall = {k: float(np.average([r.metrics[k] for r in results], weights=frames)) for k in keys}
+    per_joint = np.average([r.per_joint_mpjpe_mm for r in results], axis=0, weights=frames)
+    return {
+        "overall": overall,
+        "per_joint_mpjpe_mm": [float(v) for v in per_joint],
+        "per_file": {r.name: r.metrics for r in results},
+        "frames": int(frames.sum()),
+        "files": len(results),
+    }
 
 
 def evaluate(
@@ -71,10 +201,12 @@ def evaluate(
     paths: Sequence[str | Path],
     *,
     mode: Mode = "streaming",
+    settings: InferenceSettings = DEFAULT_SETTINGS,
     scene: Scene | None = None,
     world_offset: float = 0.0,
     seed: int = 0,
     asf: str | Path | None = None,
+    batch: int = 32,
     log: Log = _stderr,
 ) -> tuple[dict[str, object], list[FileResult]]:
     """Metrics `{"overall": {...}, "per_file": {name: {...}}, ...}` and per-file arrays."""
@@ -83,31 +215,55 @@ def evaluate(
     files = find_mocap_files(paths)
     if not files:
         raise ValueError(f"no mocap files under {[str(p) for p in paths]}")
-    results: list[FileResult] = []
-    for i, path in enumerate(files, start=1):
-        res = evaluate_file(
-            model, path, mode=mode, scene=scene, world_offset=world_offset, seed=seed, asf=asf
-        )
-        log(f"[evaluate] {i}/{len(files)} {path.name}: MPJPE {res.metrics['mpjpe_mm']:.1f} mm")
-        results.append(res)
-    frames = np.array([len(r.gt_joints) for r in results], dtype=np.float64)
-    keys = sorted(set.intersection(*(set(r.metrics) for r in results)))
-    overall = {k: float(np.average([r.metrics[k] for r in results], weights=frames)) for k in keys}
+    clips = [load_ground_truth(f, model.cfg.fps, asf) for f in files]
+    used = resolved(model.cfg, settings)
+    if mode == "offline":
+        used["stride"] = model.cfg.window
+
+    def done(i: int, res: FileResult) -> None:
+        log(f"[evaluate] {res.name}: MPJPE {res.metrics['mpjpe_mm']:.1f} mm")
+
+    results = evaluate_clips(
+        model, clips, mode=mode, settings=settings, scene=scene, world_offset=world_offset,
+        seed=seed, batch=batch, on_done=done,
+    )  # fmt: skip
+    summary = summarize(results)
     report: dict[str, object] = {
-        "overall": overall,
-        "per_file": {r.name: r.metrics for r in results},
+        "overall": summary["overall"],
+        "per_joint_mpjpe_mm": summary["per_joint_mpjpe_mm"],
+        "per_file": summary["per_file"],
         "settings": {
             "mode": mode,
+            **used,
             "world_offset_m": world_offset,
             "seed": seed,
             "scene": scene.name if scene is not None else "synthetic (ground plane + furniture)",
-            "frames": int(frames.sum()),
-            "files": len(results),
+            "frames": summary["frames"],
+            "files": summary["files"],
             "overall_weighting": "per-file metrics averaged weighted by frame count",
             "mpjre_deg": "geodesic angle; mpjre_agrol_deg is AGRoL's axis-angle variant",
         },
     }
     return report, results
+
+
+def val_files(data: Sequence[str | Path], val_clips: Sequence[str]) -> list[Path]:
+    """The files under `data` of a checkpoint's `data.val_clips`, in that order. Clip names are
+    `model.dataset`'s: the file name up to its first dot (`dataset-1_bow_active_001.bvh.gz` →
+    `dataset-1_bow_active_001`); each clip must be found exactly once."""
+    by_name: dict[str, list[Path]] = {}
+    for f in find_mocap_files(data):
+        by_name.setdefault(f.name.split(".")[0], []).append(f)
+    missing = [c for c in val_clips if c not in by_name]
+    if missing:
+        raise ValueError(
+            f"{len(missing)} of the {len(val_clips)} validation clips are not under "
+            f"{[str(d) for d in data]}: {missing[:5]}"
+        )
+    twice = [c for c in val_clips if len(by_name[c]) > 1]
+    if twice:
+        raise ValueError(f"validation clips found more than once under {list(data)}: {twice[:5]}")
+    return [by_name[c][0] for c in val_clips]
 
 
 def evaluate_file(
@@ -120,40 +276,11 @@ def evaluate_file(
     seed: int = 0,
     asf: str | Path | None = None,
 ) -> FileResult:
-    is_amc = path.name.lower().endswith((".amc", ".amc.gz"))
-    clip = retarget(read_mocap(path, asf=asf if is_amc else None), target_fps=model.cfg.fps)
-    _, joints = clip.fk()
-    local = clip.local_matrix
-    tpos, tquat = clip.tracker_poses()
-    if scene is None:
-        synth = synthesize_scene(joints, np.random.default_rng(seed), EVAL_SYNTHESIS)
-        file_scene = with_offset(synth, world_offset).scene
-    else:
-        file_scene = _moved(scene, world_offset)
-    lift = np.array([0.0, world_offset, 0.0])
-    joints, tpos = joints + lift, tpos + lift
-    stride = model.cfg.window if mode == "offline" else None
-    out = run_offline(model, tpos, tquat, file_scene, seed=seed, stride=stride)
-    if len(out.joints) != len(joints):
-        raise ValueError(f"{path}: sampler returned {len(out.joints)} frames for {len(joints)}")
-    metrics = compute_all(
-        pred_joints=out.joints,
-        gt_joints=joints,
-        pred_rot=out.local_rot,
-        gt_rot=local,
-        fps=model.cfg.fps,
-        floor_height=file_scene.floor_height,
-        signed_distance=_sdf(file_scene),
-        seams=out.seams,
+    gt = load_ground_truth(path, model.cfg.fps, asf)
+    res = evaluate_clips(
+        model, [gt], mode=mode, scene=scene, world_offset=world_offset, seed=seed, batch=1
     )
-    return FileResult(
-        name=path.name,
-        metrics=metrics,
-        pred_joints=out.joints.astype(np.float32),
-        gt_joints=joints.astype(np.float32),
-        pred_rot6d=_rot6d(out.local_rot),
-        gt_rot6d=_rot6d(local),
-    )
+    return res[0]
 
 
 def _sdf(scene: Scene) -> Callable[[np.ndarray], np.ndarray] | None:

@@ -1,12 +1,17 @@
 """`s2stream evaluate`: run a checkpoint on mocap files and report the metrics.
 
 s2stream evaluate --data ../shared/data/mocap/cmu-02 --out metrics.json --save-predictions p.npz
+s2stream evaluate --split val --checkpoint c.pt --data .../bandai-namco-1 .../bandai-namco-2 \
+    --out val.json --set use_prior=false --stride 30
 """
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+
+# The keys of model.eval_batch.OVERRIDE_KEYS (kept literal: the CLI imports no torch to start).
+SET_KEYS = "use_prior, guidance.penetration, guidance.phase, diffusion.steps, stride"
 
 # The shipped checkpoint (used when --checkpoint is not given).
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "s2fusion.pt"
@@ -59,12 +64,33 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="lift motion and scene together by this much (scene-awareness check, e.g. 0.3)",
     )
     p.add_argument("--seed", type=int, default=0, help="sampler and scene seed (default: 0)")
+    p.add_argument(
+        "--split",
+        choices=("val",),
+        default=None,
+        help="val: only the checkpoint's own validation clips (data.val_clips), found under --data",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"inference override of the checkpoint's config (repeatable); keys: {SET_KEYS}",
+    )
+    p.add_argument("--stride", type=int, default=None, help="frames per window run (streaming)")
+    p.add_argument("--steps", type=int, default=None, help="diffusion sampling steps K")
+    p.add_argument("--no-guidance", action="store_true", help="turn both guidance losses off")
+    p.add_argument(
+        "--batch", type=int, default=32, help="windows of different clips per forward pass"
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from model.checkpoint import load_checkpoint
-    from model.evaluate import evaluate, format_table, write_outputs
+    from model.eval_batch import InferenceSettings, apply, parse_overrides
+    from model.evaluate import evaluate, format_table, val_files, write_outputs
     from model.scene import load_scene
 
     ckpt = args.checkpoint
@@ -74,13 +100,29 @@ def run(args: argparse.Namespace) -> int:
                 f"no --checkpoint given and no shipped checkpoint at {DEFAULT_CHECKPOINT}"
             )
         ckpt = DEFAULT_CHECKPOINT
-    model, _ = load_checkpoint(ckpt)
+    settings = InferenceSettings(
+        stride=args.stride,
+        steps=args.steps,
+        guidance=not args.no_guidance,
+        overrides=parse_overrides(args.overrides),
+    )
+    model, meta = load_checkpoint(ckpt)
+    apply(model, settings)
+    data = args.data
+    if args.split == "val":
+        val_clips = meta.get("data", {}).get("val_clips")
+        if not val_clips:
+            raise ValueError(f"{ckpt}: the checkpoint records no data.val_clips")
+        data = val_files(args.data, list(val_clips))
+        print(f"split val: found all {len(data)} validation clips of {ckpt.name}")
     scene = load_scene(args.scene, up_axis=args.up_axis) if args.scene is not None else None
     report, results = evaluate(
-        model, args.data, mode=args.mode, scene=scene, world_offset=args.world_offset,
-        seed=args.seed, asf=args.asf,
+        model, data, mode=args.mode, settings=settings, scene=scene,
+        world_offset=args.world_offset, seed=args.seed, asf=args.asf, batch=args.batch,
     )  # fmt: skip
     report["checkpoint"] = str(ckpt)
+    if args.split is not None:
+        report["split"] = args.split
     write_outputs(report, results, args.out, args.save_predictions, fps=model.cfg.fps)
     print(format_table(report))
     print(

@@ -19,6 +19,7 @@ from model.s2fusion import S2Fusion
 from model.scene import load_scene
 from service.cli import evaluate as cli_evaluate
 from service.cli import main
+from tests.model.model_helpers import one_thread  # noqa: F401
 
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
 CLIP = ASSETS / "cmu" / "02_01.amc.gz"
@@ -112,3 +113,40 @@ def test_cli_errors(
     argv = ["evaluate", "--data", str(CLIP), "--checkpoint", str(bad), "--out", str(tmp_path / "m")]
     assert main(argv) == 2
     assert "bad.pt" in capsys.readouterr().err
+
+
+def test_split_val_maps_clip_names_to_files(
+    model: S2Fusion, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`--split val` evaluates exactly the checkpoint's data.val_clips (dataset naming: the file
+    name up to its first dot), with --set / --stride / --no-guidance recorded in the JSON."""
+    ckpt = tmp_path / "s2fusion.pt"
+    save_checkpoint(ckpt, model, data={"val_clips": ["02_01"]})
+    out = tmp_path / "val.json"
+    argv = ["evaluate", "--split", "val", "--checkpoint", str(ckpt), "--out", str(out)]
+    extra = ["--data", str(CLIP.parent), "--set", "use_prior=false", "--stride", "16"]
+    assert main([*argv, *extra, "--no-guidance", "--steps", "1"]) == 0
+    assert "found all 1 validation clips" in capsys.readouterr().out
+    report = json.loads(out.read_text())
+    assert report["split"] == "val" and list(report["per_file"]) == ["02_01.amc.gz"]
+    settings = report["settings"]
+    assert settings["stride"] == 16 and settings["steps"] == 1 and settings["guidance"] is False
+    assert settings["use_prior"] is False and settings["overrides"] == {"use_prior": False}
+    assert len(report["per_joint_mpjpe_mm"]) == 22
+
+    save_checkpoint(ckpt, model, data={"val_clips": ["02_01", "dataset-1_bow_active_001"]})
+    assert main([*argv, *extra]) == 2
+    err = capsys.readouterr().err
+    assert "1 of the 2 validation clips are not under" in err and "dataset-1_bow" in err
+    save_checkpoint(ckpt, model)
+    assert main([*argv, *extra]) == 2
+    assert "records no data.val_clips" in capsys.readouterr().err
+
+
+def test_cli_refuses_unknown_override(
+    checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["evaluate", "--data", str(CLIP), "--checkpoint", str(checkpoint)]
+    assert main([*argv, "--out", str(tmp_path / "m.json"), "--set", "window=8"]) == 2
+    err = capsys.readouterr().err
+    assert "window=8" in err and cli_evaluate.SET_KEYS in err
