@@ -1,13 +1,18 @@
 """Service latency: a REAL server on loopback, N sessions (1, 2, 4, 8) each replaying the demo
 recording at device rate (90 Hz, with pacing jitter) through a fake HID hub read by the real HID
-driver, one binary subscriber per session, default settings.
+driver, one binary subscriber per session, at the server's default sampler settings unless
+--stride/--steps/--guidance say otherwise.
 
 Per stage (from each frame's timestamps): assemble (t_capture → t_assembled), queue (→ model
-start), model (→ model end), publish (→ t_publish, the send); end to end t_capture → t_publish and
-→ client receive. Median and p99 in ms; frames dropped (model backlog + subscriber queues), frames
-received per session per second; server CPU use (cores busy, from /proc). Prints one JSON object.
+start: the worker takes the session's frames), model (→ model end: features, scene, prior,
+denoiser, publishing), publish (→ t_publish, the send); end to end t_capture → t_publish and →
+client receive. Median and p99 in ms; frames dropped (model backlog + subscriber queues), frames
+received per session per second, frames per model window; server CPU use (cores busy, from
+/proc) and the worker's busy share; the load average after each level. Levels: every session
+count at every stride. Prints one JSON object.
 
-    .venv/bin/python bench/latency.py [--sessions 1 2 4 8] [--seconds 12] [--warmup 4]
+    .venv/bin/python bench/latency.py [--sessions 1,2,4,8] [--strides 1,2,5,10] [--steps K]
+        [--guidance on|off] [--torch-threads T] [--seconds 12] [--warmup 4]
 """
 
 from __future__ import annotations
@@ -83,6 +88,7 @@ async def _receive(stream: PoseStream, warm_until: float, out: dict[str, list[fl
 def _run_level(
     rest: RestClient, pid: int, n: int, seconds: float, warmup: float, sampler: dict[str, Any]
 ) -> dict[str, Any]:
+    busy0 = rest.request("GET", "/v1/status")["worker"]["busy_s"]
     ids = [
         rest.create_session(
             {
@@ -114,13 +120,17 @@ def _run_level(
     (w0, c0), (w1, c1) = cpu
     infos = [rest.session(sid) for sid in ids]
     status = rest.request("GET", "/v1/status")
+    t_end = time.monotonic()
     for sid in ids:
         rest.delete_session(sid)
     merged = {k: [v for r in results for v in r[k]] for k in results[0] if k != "seqs"}
     received = [len(r["seqs"]) for r in results]
     gaps = sum(int(np.sum(np.diff(r["seqs"]) - 1)) for r in results if len(r["seqs"]) > 1)
+    published = sum(i["frames"]["published"] for i in infos)
+    windows = sum(i["frames"]["model_windows"] for i in infos)
     return {
         "sessions": n,
+        "sampler": infos[0]["sampler"],
         "latency_ms": {k: _stats(v) for k, v in merged.items()},
         "frames_received_per_session_per_s": round(float(np.mean(received)) / seconds, 2),
         "frames_assembled_per_session": round(
@@ -132,31 +142,58 @@ def _run_level(
         "batched_windows": sum(i["frames"]["batched_windows"] for i in infos),
         "model_windows": sum(i["frames"]["model_windows"] for i in infos),
         "source_errors": sum(sum(i["source"]["errors"].values()) for i in infos),
+        "frames_per_model_window": round(published / max(windows, 1), 2),
         "server_cpu_cores": round((c1 - c0) / (w1 - w0), 2),
+        "worker_busy_share": round((status["worker"]["busy_s"] - busy0) / (t_end - t_start), 3),
         "worker_forward_passes_total": status["worker"]["forward_passes"],
+        "loadavg_after": [round(x, 2) for x in os.getloadavg()],
     }
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers like 1,2,4, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
+    return values
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--sessions", type=int, nargs="+", default=[1, 2, 4, 8])
+    p.add_argument("--sessions", type=_int_list, default=[1, 2, 4, 8], help="e.g. 1,2,4,8")
+    p.add_argument(
+        "--strides", type=_int_list, default=None, help="e.g. 1,2,5,10 (default: the server's)"
+    )
+    p.add_argument("--stride", type=int, default=None, help="one stride (same as --strides N)")
+    p.add_argument(
+        "--steps", type=int, default=None, help="sampler K steps (default: the server's)"
+    )
+    p.add_argument("--guidance", choices=("on", "off"), default=None, help="default: the server's")
+    p.add_argument("--no-guidance", action="store_true", help="same as --guidance off")
+    p.add_argument("--max-batch", type=int, default=None, help="server max_batch (default 4)")
+    p.add_argument(
+        "--torch-threads", type=int, default=None, help="server torch threads (OMP_NUM_THREADS)"
+    )
     p.add_argument("--seconds", type=float, default=12.0)
     p.add_argument("--warmup", type=float, default=4.0)
-    p.add_argument("--no-guidance", action="store_true", help="sampler guidance off (not default)")
-    p.add_argument("--max-batch", type=int, default=None, help="server max_batch (default 4)")
-    p.add_argument("--stride", type=int, default=None, help="sampler stride (default: config's)")
-    p.add_argument("--steps", type=int, default=None, help="sampler K steps (default: config's)")
     args = p.parse_args()
-    sampler: dict[str, Any] = {"guidance": not args.no_guidance}
-    if args.stride is not None:
-        sampler["stride"] = args.stride
+    sampler: dict[str, Any] = {}
+    if args.guidance is not None or args.no_guidance:
+        sampler["guidance"] = args.guidance == "on" and not args.no_guidance
     if args.steps is not None:
         sampler["steps"] = args.steps
+    strides: list[int | None] = list(args.strides or [])
+    if args.stride is not None:
+        strides.append(args.stride)
     port = _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="s2bench-"))
     env = dict(os.environ, S2STREAM_DATA_DIR=str(tmp), S2STREAM_MAX_SESSIONS="16")
     if args.max_batch is not None:
         env["S2STREAM_MAX_BATCH"] = str(args.max_batch)
+    if args.torch_threads is not None:  # torch reads it at start-up for its intra-op pool
+        env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(args.torch_threads)
     proc = subprocess.Popen(
         [sys.executable, "-c", MAIN, "serve", "--untrained", "--port", str(port)],
         cwd=REPO,
@@ -165,24 +202,18 @@ def main() -> int:
         stderr=subprocess.DEVNULL,
     )
     rest = RestClient(f"http://127.0.0.1:{port}")
+    load_before = os.getloadavg()
     try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                rest.request("GET", "/healthz")
-                break
-            except OSError:
-                if time.monotonic() > deadline or proc.poll() is not None:
-                    raise RuntimeError("server did not start") from None
-                time.sleep(0.1)
+        _wait_healthy(rest, proc)
         status = rest.request("GET", "/v1/status")
         levels = [
-            _run_level(rest, proc.pid, n, args.seconds, args.warmup, sampler) for n in args.sessions
+            _run_level(rest, proc.pid, n, args.seconds, args.warmup, _with_stride(sampler, stride))
+            for stride in strides or [None]
+            for n in args.sessions
         ]
     finally:
         proc.terminate()
         proc.wait(timeout=30)
-    load = os.getloadavg()
     print(
         json.dumps(
             {
@@ -191,18 +222,37 @@ def main() -> int:
                 "untrained": status["untrained"],
                 "input": "demo.mcap via replay+hid (fake HID hub, real HID driver), 90 Hz, "
                 "jitter 3 ms",
-                "guidance": not args.no_guidance,
-                "sampler": sampler,
+                "sampler_requested": sampler,
+                "strides": strides or "server default",
+                "torch_threads": args.torch_threads or "torch default",
                 "max_batch": args.max_batch or 4,
                 "seconds_per_level": args.seconds,
                 "cpu_count": os.cpu_count(),
-                "loadavg_after": [round(x, 2) for x in load],
+                "loadavg_before": [round(x, 2) for x in load_before],
+                "loadavg_after": [round(x, 2) for x in os.getloadavg()],
+                "command": " ".join(["bench/latency.py", *sys.argv[1:]]),
                 "levels": levels,
             },
             indent=1,
         )
     )
     return 0
+
+
+def _with_stride(sampler: dict[str, Any], stride: int | None) -> dict[str, Any]:
+    return sampler if stride is None else {**sampler, "stride": stride}
+
+
+def _wait_healthy(rest: RestClient, proc: subprocess.Popen[bytes]) -> None:
+    deadline = time.monotonic() + 120
+    while True:
+        try:
+            rest.request("GET", "/healthz")
+            return
+        except OSError:
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError("server did not start") from None
+            time.sleep(0.1)
 
 
 if __name__ == "__main__":

@@ -100,7 +100,7 @@ class BatchKey(NamedTuple):
     steps: int | None
     guidance: bool
     inpaint: bool  # inpainting windows always carry known frames (maybe none marked)
-    scene: bool  # scene points given (the penetration guidance needs them for every row)
+    scene: bool  # scene points given (with guidance: the penetration needs them for every row)
 
 
 @dataclass(frozen=True, eq=False)  # identity: it holds arrays and its sampler
@@ -162,11 +162,16 @@ class StreamingSampler:
         self.inpaint, self.guidance, self.steps = inpaint, guidance, steps
         self.generator = torch.Generator().manual_seed(seed)
         self._crop_rng = np.random.default_rng(seed)
-        self._pos: deque[np.ndarray] = deque(maxlen=self.window)
-        self._quat: deque[np.ndarray] = deque(maxlen=self.window)
-        self._times: deque[int | None] = deque(maxlen=self.window)
-        self._published: deque[np.ndarray] = deque(maxlen=self.window)  # world rot6d (132,)
-        self._first: tuple[np.ndarray, np.ndarray] | None = None
+        self._offsets = model.offsets.detach().cpu().float()
+        # Fixed-size windows, shifted by one row per frame: the model's input with no per-window
+        # stacking. Before the window fills, the rows before the first frame repeat it (the
+        # cold-start padding).
+        n = self.window
+        self._pos = np.zeros((n, 3, 3), np.float32)
+        self._quat = np.zeros((n, 3, 4), np.float32)
+        self._times: deque[int | None] = deque(maxlen=n)
+        self._published = np.zeros((n, MOTION_DIM), np.float32)  # world rot6d, newest last
+        self._n_published = 0  # rows of _published that hold frames (at most the window)
         self.frames_in = 0
         self.frames_out = 0
         self.runs = 0
@@ -181,9 +186,8 @@ class StreamingSampler:
     @property
     def batch_key(self) -> BatchKey:
         """Samplers with equal keys may have their windows sampled in one `sample_batch`."""
-        return BatchKey(
-            id(self.model), self.steps, self.guidance, self.inpaint, self.scene is not None
-        )
+        points = self.scene is not None and self.guidance
+        return BatchKey(id(self.model), self.steps, self.guidance, self.inpaint, points)
 
     def add(
         self, positions: np.ndarray, quats: np.ndarray, t_capture_ns: int | None = None
@@ -199,10 +203,12 @@ class StreamingSampler:
             raise ValueError("tracker poses contain NaN or inf")
         if self.pending >= self.window:  # the ring would drop a frame nobody has published yet
             raise ValueError(f"{self.pending} frames wait unpublished: run a window before adding")
-        if self._first is None:
-            self._first = (pos, quat)
-        self._pos.append(pos)
-        self._quat.append(quat)
+        if self.frames_in == 0:
+            self._pos[:] = pos
+            self._quat[:] = quat
+        else:
+            _shift_in(self._pos, pos[None])
+            _shift_in(self._quat, quat[None])
         self._times.append(t_capture_ns)
         self.frames_in += 1
 
@@ -234,12 +240,13 @@ class StreamingSampler:
         n_new = self.pending
         if n_new == 0:
             return None
-        pos, quat = self._window_arrays()
-        rot = quat_to_matrix(torch.from_numpy(quat))
-        rot_n, pos_n, frame = normalize_window(
-            rot, torch.from_numpy(pos), remove_yaw=self.model.cfg.remove_yaw
-        )
-        features = tracker_features(rot_n, pos_n, self.model.cfg.fps)[None].float()
+        pos, quat = self._pos, self._quat
+        with torch.no_grad():
+            rot = quat_to_matrix(torch.from_numpy(quat))
+            rot_n, pos_n, frame = normalize_window(
+                rot, torch.from_numpy(pos), remove_yaw=self.model.cfg.remove_yaw
+            )
+            features = tracker_features(rot_n, pos_n, self.model.cfg.fps)[None].float()
         points, feature = self._scene_for(pos, frame)
         known, known_mask = self._known(frame) if self.inpaint else (None, None)
         return WindowRequest(
@@ -269,18 +276,6 @@ class StreamingSampler:
         self.last_run = WindowRun(motion, kept, request.frame)
         return self._publish(motion[self.window - request.n_new :], request)
 
-    def _window_arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (N, 3, 3) and quats (N, 3, 4), padded at cold start with the first frame.
-
-        The padding is implicitly masked: it lies before every real frame, so it is never among
-        the kept (published) frames nor among the newest ones that get published.
-        """
-        assert self._first is not None
-        pad = self.window - len(self._pos)
-        pos = np.stack([self._first[0]] * pad + list(self._pos))
-        quat = np.stack([self._first[1]] * pad + list(self._quat))
-        return pos, quat
-
     def _known(self, frame: WindowFrame) -> tuple[Tensor, Tensor]:
         """Published frames inside the window, in its frame: (1, N, 132) and mask (1, N).
 
@@ -289,32 +284,36 @@ class StreamingSampler:
         """
         known = torch.zeros(1, self.window, MOTION_DIM)
         mask = torch.zeros(1, self.window, dtype=torch.bool)
-        n_known = min(len(self._published), self.window - self.pending)
+        n_known = min(self._n_published, self.window - self.pending)
         if n_known > 0:
             end = self.window - self.pending
-            world = torch.from_numpy(np.stack(list(self._published)[-n_known:]))
+            world = torch.from_numpy(self._published[self.window - n_known :])
             known[0, end - n_known : end] = _to_window(world, frame)
             mask[0, end - n_known : end] = True
         return known, mask
 
     def _publish(self, motion: Tensor, request: WindowRequest) -> list[PoseFrame]:
         """Window-frame motion (n, 132) → world PoseFrames, root placed by the tracked head."""
-        local = rot6d_to_matrix(motion.reshape(-1, NUM_JOINTS, 6))
-        root_world = denormalize_rotations(local[:, 0], request.frame)
-        local = torch.cat([root_world[:, None], local[:, 1:]], dim=1)
-        zero = torch.zeros(len(local), 3)
-        _, joints = forward_kinematics(local, zero, self.model.offsets.detach().cpu().float())
-        root = torch.from_numpy(request.head_world).float() - joints[:, HEAD]
-        joints = joints + root[:, None]
+        n = len(motion)
+        with torch.inference_mode():
+            local = rot6d_to_matrix(motion.reshape(-1, NUM_JOINTS, 6))
+            root_world = denormalize_rotations(local[:, 0], request.frame)
+            local = torch.cat([root_world[:, None], local[:, 1:]], dim=1)
+            _, joints = forward_kinematics(local, torch.zeros(n, 3), self._offsets)
+            root = torch.from_numpy(request.head_world).float() - joints[:, HEAD]
+            joints = joints + root[:, None]
+            rot6d = matrix_to_rot6d(local).reshape(n, MOTION_DIM)
+        _shift_in(self._published, rot6d.numpy())
+        self._n_published = min(self.window, self._n_published + n)
+        local_np, root_np, joints_np = local.numpy(), root.numpy(), joints.numpy()
         out: list[PoseFrame] = []
-        for i in range(len(local)):
-            self._published.append(matrix_to_rot6d(local[i]).reshape(-1).numpy())
+        for i in range(n):
             out.append(
                 PoseFrame(
                     index=self.frames_out,
-                    local_rot=local[i].numpy(),
-                    root_translation=root[i].numpy(),
-                    joints=joints[i].numpy(),
+                    local_rot=local_np[i],
+                    root_translation=root_np[i],
+                    joints=joints_np[i],
                     t_capture_ns=request.times[i],
                 )
             )
@@ -326,7 +325,8 @@ class StreamingSampler:
     def _scene_for(
         self, pos: np.ndarray, frame: WindowFrame
     ) -> tuple[Tensor | None, Tensor | None]:
-        """Cropped points in the window frame (1, P, 3) and the (cached) scene feature."""
+        """Cropped points in the window frame (1, P, 3), None without guidance, and the
+        (cached) scene feature."""
         if self.scene is None:
             return None, None
         cfg = self.model.cfg.scene
@@ -345,6 +345,8 @@ class StreamingSampler:
                 feature = self.model.encode_scene(points.to(self.model.offsets.device))
             self.scene_encodes += 1
             cache = self._cache = _SceneCache(key, crop + origin, feature)
+        if not self.guidance:  # only the penetration guidance reads the points
+            return None, cache.feature
         points = _points_to_window(torch.from_numpy(cache.world_points), frame)[None]
         return points.float(), cache.feature
 
@@ -364,7 +366,8 @@ def sample_batch(requests: Sequence[WindowRequest]) -> list[Tensor]:
     if len({id(r.sampler) for r in requests}) != len(requests):
         raise ValueError("sample_batch got two requests of one sampler")
     dev = first.model.offsets.device  # the model may live on a GPU; the rings stay on the CPU
-    with torch.no_grad():
+    # Without guidance nothing needs autograd: inference mode skips its bookkeeping entirely.
+    with torch.no_grad() if first.guidance else torch.inference_mode():
         motion = first.model.sample(
             torch.cat([r.features for r in requests]).to(dev),
             _stack([r.points for r in requests], dev),
@@ -376,6 +379,16 @@ def sample_batch(requests: Sequence[WindowRequest]) -> list[Tensor]:
             guidance=first.guidance,
         )
     return list(motion.cpu().unbind(0))
+
+
+def _shift_in(ring: np.ndarray, rows: np.ndarray) -> None:
+    """Append rows (k, ...) to a fixed-size ring (n, ...) whose newest row is last."""
+    k = len(rows)
+    if k >= len(ring):
+        ring[:] = rows[k - len(ring) :]
+        return
+    ring[:-k] = ring[k:]  # numpy copies overlapping slices as if through a temporary
+    ring[-k:] = rows
 
 
 def _stack(parts: list[Tensor | None], dev: torch.device) -> Tensor | None:

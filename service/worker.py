@@ -9,7 +9,12 @@ loop (`call_soon_threadsafe`).
 Keeping up, or dropping by policy: each session's inbox holds at most `max_backlog` frames; when the
 model falls behind, the oldest waiting frames are dropped and counted (`dropped_backlog`), so
 latency stays bounded and no queue grows. A failing window fails only its own session.
-Every published frame carries t_capture, t_assembled, t_model_start and t_model_end (host ns).
+Every published frame carries t_capture, t_assembled, t_model_start (when the worker took the
+session's frames and began its window: the queue stage ends there) and t_model_end (host ns).
+
+`threads` sets torch's intra-op thread count once, from the worker thread when it starts (the
+only thread running the model; with OpenMP the setting belongs to the calling thread). None keeps
+torch's default (OMP_NUM_THREADS, else one per core).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
 from drivers.assembler import AssembledFrame, RoleFlag
 from model.sampler import PoseFrame
@@ -37,6 +43,15 @@ class _Meta:
     t_assembled_ns: int
     flags: int
     t_capture_app_ns: int | None
+
+
+@dataclass(frozen=True)
+class _Member:
+    """A prepared window in a batch group; t_start_ns: when its session's turn began."""
+
+    job: ModelJob
+    request: WindowRequest
+    t_start_ns: int
 
 
 @dataclass
@@ -78,11 +93,16 @@ class ModelJob:
 
 
 class ModelWorker:
-    def __init__(self, *, max_backlog: int = 40, max_batch: int = 4) -> None:
+    def __init__(
+        self, *, max_backlog: int = 40, max_batch: int = 4, threads: int | None = None
+    ) -> None:
         if max_batch < 1:
             raise ValueError(f"max_batch must be >= 1, got {max_batch}")
+        if threads is not None and threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
         self.max_backlog = max_backlog
         self.max_batch = max_batch
+        self.threads = threads
         self._jobs: set[ModelJob] = set()
         self._cond = threading.Condition()
         self._stop = False
@@ -144,6 +164,8 @@ class ModelWorker:
         return waiting >= job.stride or (job.flush_requested and waiting > 0)
 
     def _loop(self) -> None:
+        if self.threads is not None:
+            torch.set_num_threads(self.threads)
         while True:
             with self._cond:
                 while not self._stop and not any(self._due(j) for j in self._jobs):
@@ -163,16 +185,16 @@ class ModelWorker:
                     self._fail(job, exc)
 
     def _run(self, work: list[tuple[ModelJob, list[tuple[AssembledFrame, int | None]]]]) -> None:
-        groups: dict[BatchKey, list[tuple[ModelJob, WindowRequest]]]
-        groups = defaultdict(list)
+        groups: dict[BatchKey, list[_Member]] = defaultdict(list)
         for job, frames in work:
+            t_start = time.monotonic_ns()
             try:
                 req = self._prepare(job, frames)
             except Exception as exc:  # a bad window fails its own session only
                 self._fail(job, exc)
                 continue
             if req is not None:
-                groups[batch_key(job.sampler)].append((job, req))
+                groups[batch_key(job.sampler)].append(_Member(job, req, t_start))
         for members in groups.values():
             for i in range(0, len(members), self.max_batch):
                 self._run_group(members[i : i + self.max_batch])
@@ -199,13 +221,13 @@ class ModelWorker:
             return None
         return job.sampler.prepare()
 
-    def _run_group(self, members: list[tuple[ModelJob, WindowRequest]]) -> None:
-        t0 = time.monotonic_ns()
+    def _run_group(self, members: list[_Member]) -> None:
+        t0 = min(m.t_start_ns for m in members)
         try:
-            results = run_batch([r for _, r in members])
+            results = run_batch([m.request for m in members])
         except Exception:
             if len(members) == 1:
-                self._fail(members[0][0], RuntimeError("model window failed"), log_exc=True)
+                self._fail(members[0].job, RuntimeError("model window failed"), log_exc=True)
                 return
             for m in members:  # isolate the culprit: run each session on its own
                 self._run_group([m])
@@ -214,11 +236,12 @@ class ModelWorker:
         self.batches += 1
         self.windows += len(members)
         self.busy_s += (t1 - t0) / 1e9
-        for (job, _), poses in zip(members, results, strict=True):
+        for m, poses in zip(members, results, strict=True):
+            job = m.job
             job.stats.windows += 1
             job.stats.batched_windows += 1 if len(members) > 1 else 0
-            job.stats.model_ms_last = (t1 - t0) / 1e6
-            job.deliver([self._frame(job, p, t0, t1) for p in poses])
+            job.stats.model_ms_last = (t1 - m.t_start_ns) / 1e6
+            job.deliver([self._frame(job, p, m.t_start_ns, t1) for p in poses])
 
     def _frame(self, job: ModelJob, pose: PoseFrame, t0: int, t1: int) -> PublishedFrame:
         meta = job.meta.popleft()

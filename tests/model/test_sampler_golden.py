@@ -1,0 +1,108 @@
+"""The streaming sampler's output is pinned: golden frames recorded with the sampler as it was
+before the latency work (commit 8578d1d), compared at 1e-5.
+
+Random weights (seed 0) are enough: every published number passes through the whole path (ring,
+normalisation, scene crop and cache, prior, denoiser, inpainting, guidance, FK), so an
+optimisation that changes any of it shows. Cases: the tiny config with yaw removal and guidance
+on, at stride 1 and at its own stride; the realtime config at stride 1, K=1 without guidance (the
+service's latency mode) and K=2 with guidance.
+
+Regenerate (only when a change of results is intended) with
+`.venv/bin/python -m tests.model.test_sampler_golden`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from model.config import S2FusionConfig, get_config
+from model.s2fusion import S2Fusion
+from model.sampler import run_offline
+from model.scene import Scene
+
+GOLDEN = Path(__file__).parent / "golden" / "sampler_windows.npz"
+TOL = 1e-5
+
+# name: (config, remove_yaw, frames, sampler options)
+CASES: dict[str, tuple[str, bool, int, dict[str, Any]]] = {
+    "tiny_yaw_stride1_guided": ("tiny", True, 60, {"stride": 1, "steps": 2, "guidance": True}),
+    "tiny_own_stride": ("tiny", False, 70, {"guidance": False}),
+    "realtime_stride1_k1": ("realtime", False, 150, {"stride": 1, "steps": 1, "guidance": False}),
+    "realtime_stride1_k2_guided": (
+        "realtime",
+        True,
+        24,
+        {"stride": 1, "steps": 2, "guidance": True},
+    ),
+}
+
+
+def _walking(t: int) -> tuple[np.ndarray, np.ndarray]:
+    """Head and hands walking at 1.2 m/s (the scene cache re-encodes) and turning slowly."""
+    base = np.array([[0.0, 1.6, 0.0], [0.3, 1.0, 0.1], [-0.3, 1.0, 0.1]], np.float32)
+    pos = np.tile(base, (t, 1, 1))
+    pos[:, :, 2] += (1.2 * np.arange(t) / 30.0)[:, None]
+    pos[:, :, 1] += (0.02 * np.sin(np.arange(t) / 3.0))[:, None]
+    yaw = 0.03 * np.arange(t)
+    quat = np.zeros((t, 3, 4), np.float32)
+    quat[..., 1] = np.sin(yaw / 2)[:, None]
+    quat[..., 3] = np.cos(yaw / 2)[:, None]
+    return pos.astype(np.float32), quat
+
+
+def _scene() -> Scene:
+    rng = np.random.default_rng(0)
+    n = 6000
+    floor = np.column_stack([rng.uniform(-3, 3, n), np.zeros(n), rng.uniform(-3, 6, n)])
+    box = rng.uniform([0.2, 0.0, 0.5], [0.8, 0.5, 1.5], (800, 3))  # furniture beside the path
+    return Scene(points=np.concatenate([floor, box]).astype(np.float32), floor_height=0.0)
+
+
+def _config(name: str, remove_yaw: bool) -> S2FusionConfig:
+    return dataclasses.replace(get_config(name), remove_yaw=remove_yaw)
+
+
+def run_case(name: str) -> dict[str, np.ndarray]:
+    cfg_name, remove_yaw, frames, options = CASES[name]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        torch.manual_seed(0)
+        model = S2Fusion(_config(cfg_name, remove_yaw)).eval()
+        pos, quat = _walking(frames)
+        out = run_offline(model, pos, quat, _scene(), seed=3, **options)
+    finally:
+        torch.set_num_threads(threads)
+    return {"rot6d": out.rot6d, "root": out.root, "joints": out.joints}
+
+
+@pytest.fixture(scope="module")
+def golden() -> dict[str, np.ndarray]:
+    with np.load(GOLDEN) as data:
+        return dict(data)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_sampler_output_equals_the_recorded_one(name: str, golden: dict[str, np.ndarray]) -> None:
+    got = run_case(name)
+    for key, value in got.items():
+        want = golden[f"{name}/{key}"]
+        assert value.shape == want.shape, key
+        np.testing.assert_allclose(value, want, rtol=0, atol=TOL, err_msg=f"{name}/{key}")
+
+
+def _write() -> None:
+    arrays = {f"{n}/{k}": v for n in CASES for k, v in run_case(n).items()}
+    GOLDEN.parent.mkdir(exist_ok=True)
+    np.savez_compressed(GOLDEN, **arrays)
+    print(f"wrote {GOLDEN}: {len(arrays)} arrays")
+
+
+if __name__ == "__main__":
+    _write()
