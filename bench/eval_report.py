@@ -21,7 +21,7 @@ import json
 import multiprocessing
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -236,7 +236,7 @@ def run_task(task: Task) -> str:
             "seed": task.seed,
             "batch": task.batch,
         },
-        "clips": [str(f) for f in files],
+        "spec": spec(task, files),
         "labels": dict(zip([c.name for c in clips], labels, strict=True)),
         "seconds": time.monotonic() - t0,
         **summary,
@@ -249,11 +249,26 @@ def run_task(task: Task) -> str:
     return str(task.out)
 
 
-def finished(path: Path, files: list[Path]) -> bool:
-    if not path.is_file():
+def spec(task: Task, files: list[Path]) -> dict[str, Any]:
+    """What a run's result depends on: a finished run is reused only when all of it is equal
+    (the batch size is left out: it changes results by rounding only)."""
+    st = task.checkpoint.stat()
+    v = task.variant
+    return {
+        "clips": [str(f) for f in files],
+        "checkpoint": [str(task.checkpoint), st.st_size, st.st_mtime_ns],
+        "mode": v.mode,
+        "settings": asdict(v.settings),
+        "world_offset_m": v.world_offset,
+        "seed": task.seed,
+    }
+
+
+def finished(task: Task, files: list[Path]) -> bool:
+    if not task.out.is_file():
         return False
     try:
-        return json.loads(path.read_text()).get("clips") == [str(f) for f in files]
+        return bool(json.loads(task.out.read_text()).get("spec") == spec(task, files))
     except ValueError:
         return False
 
@@ -511,10 +526,11 @@ def main(argv: list[str] | None = None) -> int:
                 missing.add(str(ckpt))
                 continue
             out = args.out / "runs" / f"{v.name}__{set_name}.json"
-            if finished(out, files):
+            task = Task(v, set_name, ckpt, cache, out, args.batch, args.threads, args.seed)
+            if finished(task, files):
                 skipped += 1
-                continue
-            tasks.append(Task(v, set_name, ckpt, cache, out, args.batch, args.threads, args.seed))
+            else:
+                tasks.append(task)
     for m in sorted(missing):
         _log(f"[report] warning: {m} missing: its rows are skipped")
     _log(f"[report] {len(tasks)} runs to do, {skipped} already done (skipped)")

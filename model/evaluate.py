@@ -131,7 +131,8 @@ def score(gt: GroundTruth, out: OfflineResult, scene: Scene, fps: float) -> File
         fps=fps,
         floor_height=scene.floor_height,
         signed_distance=_sdf(scene),
-        seams=out.seams,
+        # No seam (one window) or every step a seam (stride 1): the seam jump is undefined.
+        seams=out.seams if 0 < len(out.seams) < gt.num_frames - 1 else None,
     )
     per_joint = np.linalg.norm(out.joints - gt.joints, axis=-1).mean(axis=0) * 1000.0
     return FileResult(
@@ -184,8 +185,11 @@ def evaluate_clips(
 def summarize(results: Sequence[FileResult]) -> dict[str, object]:
     """Frame-weighted overall metrics, per-joint MPJPE and per-file metrics."""
     frames = np.array([len(r.gt_joints) for r in results], dtype=np.float64)
-    keys = sorted(set.intersection(*(set(r.metrics) for r in results)))
-    overall = {k: float(np.average([r.metrics[k] for r in results], weights=frames)) for k in keys}
+    overall = {}
+    for k in sorted(set.union(*(set(r.metrics) for r in results))):
+        # seam_jump_mm: over the clips that have seams (a one-window clip has none)
+        have = [(r.metrics[k], len(r.gt_joints)) for r in results if k in r.metrics]
+        overall[k] = float(np.average([v for v, _ in have], weights=[n for _, n in have]))
     per_joint = np.average([r.per_joint_mpjpe_mm for r in results], axis=0, weights=frames)
     return {
         "overall": overall,
@@ -240,7 +244,8 @@ def evaluate(
             "scene": scene.name if scene is not None else "synthetic (ground plane + furniture)",
             "frames": summary["frames"],
             "files": summary["files"],
-            "overall_weighting": "per-file metrics averaged weighted by frame count",
+            "overall_weighting": "per-file metrics averaged weighted by frame count (seam jump: "
+            "over the files that have seams)",
             "mpjre_deg": "geodesic angle; mpjre_agrol_deg is AGRoL's axis-angle variant",
         },
     }

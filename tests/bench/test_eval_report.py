@@ -117,6 +117,12 @@ def test_quick_report_end_to_end_and_resume(
     again = json.loads(capsys.readouterr().out)
     assert again["runs_done"] == 0 and again["runs_skipped"] == len(expected)
     assert (out / "report.md").is_file()
+    # Other service settings: only the two *-streaming rows of each set run again.
+    assert eval_report.main([*argv, "--service-stride", "8"]) == 0
+    third = json.loads(capsys.readouterr().out)
+    assert third["runs_done"] == 4 and third["runs_skipped"] == len(expected) - 4
+    report = json.loads((out / "report.json").read_text())
+    assert report["sets"]["cmu"]["baseline-streaming"]["settings"]["stride"] == 8
 
 
 def test_bad_stride_and_history_are_clear_errors(layout: dict[str, Path]) -> None:
