@@ -11,7 +11,7 @@ import torch
 from torch import Tensor, nn
 
 from model.config import MOTION_DIM, DenoiserConfig
-from model.layers import frame_positions, sinusoidal, transformer_stack
+from model.layers import encode_tail, frame_positions, sinusoidal, transformer_stack, zero_head
 
 
 class Denoiser(nn.Module):
@@ -34,8 +34,12 @@ class Denoiser(nn.Module):
         cond: Tensor,
         scene_feature: Tensor | None = None,
         mask: Tensor | None = None,
+        start: int = 0,
     ) -> Tensor:
-        """x_t (B, N, 132), t (B,) integer steps, cond (B, N, C), scene_feature (B, S) → x̂₀."""
+        """x_t (B, N, 132), t (B,) integer steps, cond (B, N, C), scene_feature (B, S) → x̂₀.
+
+        start > 0 (inference, no mask): frames before it are left zero, only later ones computed.
+        """
         b, n, _ = x_t.shape
         frames = self.frame_in(torch.cat([x_t, cond], dim=-1))
         frames = frames + frame_positions(n, self.d_model, frames.device)
@@ -49,5 +53,9 @@ class Denoiser(nn.Module):
         pad = None
         if mask is not None:
             pad = torch.cat([mask.new_ones(b, n_extra), mask], dim=1).logical_not()
+        if start > 0:
+            if pad is not None:
+                raise ValueError("denoiser: start > 0 takes no mask")
+            return zero_head(self.out(encode_tail(self.encoder, seq, n_extra + start)), start)
         h = self.encoder(seq, src_key_padding_mask=pad)
         return self.out(h[:, n_extra:])

@@ -27,6 +27,30 @@ def transformer_stack(
     )
 
 
+def encode_tail(stack: nn.TransformerEncoder, x: Tensor, start: int = 0) -> Tensor:
+    """`stack(x)[:, start:]` (batch first, no masks), at inference with its LAST layer run for
+    those rows only: the other rows' outputs feed nothing, so that layer's feed-forward and
+    projections for them are skipped. Same numbers up to float rounding; start 0 is `stack(x)`."""
+    if start == 0 or stack.training:
+        return stack(x)[:, start:]
+    *first, last = stack.layers
+    for layer in first:
+        x = layer(x)
+    if not last.norm_first:
+        raise ValueError("encode_tail supports pre-norm layers only")
+    h = last.norm1(x)
+    y = x[:, start:] + last.self_attn(h[:, start:], h, h, need_weights=False)[0]
+    y = y + last.linear2(last.activation(last.linear1(last.norm2(y))))
+    return y if stack.norm is None else stack.norm(y)
+
+
+def zero_head(tail: Tensor, start: int) -> Tensor:
+    """(B, M, D) frames start.. → (B, start + M, D) with zeros before them."""
+    if start == 0:
+        return tail
+    return torch.cat([tail.new_zeros(tail.shape[0], start, tail.shape[2]), tail], dim=1)
+
+
 def sinusoidal(positions: Tensor, dim: int) -> Tensor:
     """Sinusoidal encoding (..., dim) of real positions (...) (timesteps or frame indices)."""
     half = dim // 2

@@ -12,7 +12,7 @@ from torch import Tensor, nn
 
 from model.config import MOTION_DIM, PriorConfig
 from model.diffusion import Generators, randn
-from model.layers import frame_positions, transformer_stack
+from model.layers import encode_tail, frame_positions, transformer_stack, zero_head
 
 
 class MotionPrior(nn.Module):
@@ -48,17 +48,18 @@ class MotionPrior(nn.Module):
         h = self.encoder(seq, src_key_padding_mask=pad)
         return self.to_mu(h[:, 0]), self.to_logvar(h[:, 1]).clamp(-20.0, 10.0)
 
-    def decode(self, z: Tensor, cond: Tensor) -> Tensor:
-        """Motion (B, N, 132) from z (B, latent) and the condition (B, N, C)."""
+    def decode(self, z: Tensor, cond: Tensor, start: int = 0) -> Tensor:
+        """Motion (B, N, 132) from z (B, latent) and the condition (B, N, C). With `start` > 0
+        (inference) frames before it are left zero: only frames from `start` on are computed."""
         n = cond.shape[1]
         tokens = self.dec_in(cond) + self.z_in(z)[:, None, :]
         tokens = tokens + frame_positions(n, tokens.shape[-1], tokens.device)
-        return self.out(self.decoder(tokens))
+        return zero_head(self.out(encode_tail(self.decoder, tokens, start)), start)
 
-    def sample(self, cond: Tensor, generator: Generators = None) -> Tensor:
+    def sample(self, cond: Tensor, generator: Generators = None, start: int = 0) -> Tensor:
         """Inference: z ~ N(0, I) (one generator, or one per row), decoded under the condition."""
         z = randn((cond.shape[0], self.latent_dim), generator).to(cond)
-        return self.decode(z, cond)
+        return self.decode(z, cond, start)
 
     def forward(
         self, motion: Tensor, cond: Tensor, mask: Tensor | None = None

@@ -35,6 +35,14 @@ def _fk_positions(motion: Tensor, offsets: Tensor) -> Tensor:
     return motion_to_joints(motion, zero, offsets)[1]
 
 
+def _first_unknown(known_mask: Tensor | None) -> int:
+    """The first frame that some window of the batch does not know (0 without inpainting)."""
+    if known_mask is None:
+        return 0
+    unknown = torch.nonzero(~known_mask.all(dim=0))
+    return int(unknown[0, 0]) if len(unknown) else known_mask.shape[1] - 1
+
+
 class S2Fusion(nn.Module):
     kind = "s2fusion"
     offsets: Tensor
@@ -159,19 +167,22 @@ class S2Fusion(nn.Module):
         if features.dim() != 3 or features.shape[-1] != FEATURE_DIM:
             raise ValueError(f"features must be (B, N, {FEATURE_DIM}), got {tuple(features.shape)}")
         cond, norm = self.condition(features)
+        loss_fn = self._guidance(features, norm, scene_points) if guidance else None
+        # Known frames are overwritten at every step and in the result: without guidance (whose
+        # losses read the whole window) the networks compute only frames from the first unknown.
+        start = _first_unknown(known_mask) if loss_fn is None else 0
         with torch.no_grad():
             if scene_feature is None:
                 scene_feature = self.encode_scene(scene_points)
             if cfg.use_prior:
-                x_init = self.prior.sample(cond, generator)
+                x_init = self.prior.sample(cond, generator, start)
                 t_start = cfg.diffusion.t_start
             else:  # ablation: plain diffusion from Gaussian noise at the last step
                 x_init = features.new_zeros(*features.shape[:2], MOTION_DIM)
                 t_start = cfg.diffusion.timesteps - 1
-        loss_fn = self._guidance(features, norm, scene_points) if guidance else None
 
         def predict(x_t: Tensor, t: Tensor) -> Tensor:
-            return self.denoiser(x_t, t, cond, scene_feature)
+            return self.denoiser(x_t, t, cond, scene_feature, start=start)
 
         return self.diffusion.sample(
             predict,

@@ -1,5 +1,9 @@
 """The streaming sampler's output is pinned: golden frames recorded with the sampler as it was
-before the latency work (commit 8578d1d), compared at 1e-5.
+before the latency work (commit 8578d1d). Joint positions and root translations must agree to
+1e-5 m. Published rotations (rot6d) get 1e-4: without guidance the networks now compute only the
+frames that are not kept (`model.layers.encode_tail`), which changes float rounding (the networks'
+outputs agree to 1e-5: tested below), and with random weights some 6D outputs are nearly
+degenerate, so Gram-Schmidt amplifies that rounding (seen: 3e-5 in 0.02 % of the numbers).
 
 Random weights (seed 0) are enough: every published number passes through the whole path (ring,
 normalisation, scene crop and cache, prior, denoiser, inpainting, guidance, FK), so an
@@ -27,7 +31,7 @@ from model.sampler import run_offline
 from model.scene import Scene
 
 GOLDEN = Path(__file__).parent / "golden" / "sampler_windows.npz"
-TOL = 1e-5
+TOL = {"rot6d": 1e-4, "root": 1e-5, "joints": 1e-5}
 
 # name: (config, remove_yaw, frames, sampler options)
 CASES: dict[str, tuple[str, bool, int, dict[str, Any]]] = {
@@ -94,7 +98,28 @@ def test_sampler_output_equals_the_recorded_one(name: str, golden: dict[str, np.
     for key, value in got.items():
         want = golden[f"{name}/{key}"]
         assert value.shape == want.shape, key
-        np.testing.assert_allclose(value, want, rtol=0, atol=TOL, err_msg=f"{name}/{key}")
+        np.testing.assert_allclose(value, want, rtol=0, atol=TOL[key], err_msg=f"{name}/{key}")
+
+
+@pytest.mark.parametrize("cfg_name", ["tiny", "realtime"])
+def test_networks_computing_the_tail_only_give_the_full_outputs(cfg_name: str) -> None:
+    torch.manual_seed(0)
+    model = S2Fusion(get_config(cfg_name)).eval()
+    n = model.cfg.window
+    cond_dim = model.denoiser.frame_in.in_features - 132
+    x, cond = torch.randn(2, n, 132), torch.randn(2, n, cond_dim)
+    t = torch.tensor([40, 7])
+    scene = torch.randn(2, model.cfg.scene.out_dim)
+    z = torch.randn(2, model.prior.latent_dim)
+    with torch.inference_mode():
+        full_x0 = model.denoiser(x, t, cond, scene)
+        full_prior = model.prior.decode(z, cond)
+        for start in (1, n // 2, n - 1):
+            x0 = model.denoiser(x, t, cond, scene, start=start)
+            prior = model.prior.decode(z, cond, start)
+            for got, full in ((x0, full_x0), (prior, full_prior)):
+                assert got.shape == full.shape and not got[:, :start].any()
+                torch.testing.assert_close(got[:, start:], full[:, start:], rtol=0, atol=1e-5)
 
 
 def _write() -> None:
