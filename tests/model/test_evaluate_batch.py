@@ -23,6 +23,7 @@ from model.eval_batch import (
 from model.evaluate import GroundTruth, clip_scene, load_ground_truth
 from model.s2fusion import S2Fusion
 from model.sampler import run_offline
+from service.cli import evaluate as cli_evaluate
 from tests.model.model_helpers import one_thread  # noqa: F401
 
 CLIP = Path(__file__).resolve().parents[2] / "assets" / "cmu" / "02_01.amc.gz"
@@ -157,3 +158,4 @@ def test_out_of_range_override_names_the_field() -> None:
         "use_prior", "guidance.penetration", "guidance.phase", "diffusion.steps", "stride",
     }  # fmt: skip
     assert dataclasses.is_dataclass(model.cfg)
+    assert ", ".join(OVERRIDE_KEYS) == cli_evaluate.SET_KEYS  # the CLI's help lists them all
