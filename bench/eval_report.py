@@ -166,14 +166,16 @@ def ground_truth(files: list[Path], cache: Path) -> tuple[list[GroundTruth], lis
     cache.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: np.concatenate([getattr(c, k) for c in clips]) for k in _GT_KEYS}
     lengths = [c.num_frames for c in clips]
+    tmp = cache.with_name(cache.stem + ".tmp.npz")
     np.savez(
-        cache,
+        tmp,
         files=np.array(names),
         names=np.array([c.name for c in clips]),
         labels=np.array(labels),
         starts=np.concatenate([[0], np.cumsum(lengths)]),
         **arrays,  # type: ignore[arg-type]
     )
+    tmp.replace(cache)  # whole or absent: a killed run never leaves a cache it cannot read
     return clips, labels
 
 
