@@ -30,7 +30,7 @@ from torch import Tensor
 from model.config import MOTION_DIM, S2FusionConfig
 from model.diffusion import Generators
 from model.rotations import matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
-from model.scene import Scene, crop_scene
+from model.scene import Scene, crop_box_mask, crop_scene
 from model.signals import (
     WindowFrame,
     denormalize_rotations,
@@ -41,6 +41,7 @@ from model.signals import (
 from model.skeleton import HEAD, NUM_JOINTS, forward_kinematics
 
 YAW_CACHE_BIN = np.deg2rad(15.0)  # with yaw removal the crop turns too: re-encode per 15°
+PREFILTER_MARGIN = np.float32(0.5)  # m of scene kept around the crop boxes (see `_crop`)
 
 
 class WindowModel(Protocol):
@@ -131,6 +132,13 @@ class WindowRequest:
         return len(self.head_world)
 
 
+@dataclass(frozen=True)
+class _SceneSubset:
+    lo: np.ndarray  # (3,) world box holding `points`
+    hi: np.ndarray
+    points: np.ndarray  # the scene's points inside it, in scene order
+
+
 @dataclass
 class _SceneCache:
     key: tuple[int, ...]
@@ -177,6 +185,7 @@ class StreamingSampler:
         self.runs = 0
         self.scene_encodes = 0
         self._cache: _SceneCache | None = None
+        self._subset: _SceneSubset | None = None
         self.last_run: WindowRun | None = None
 
     @property
@@ -336,10 +345,7 @@ class StreamingSampler:
             key += (int(np.floor(float(frame.yaw) / YAW_CACHE_BIN)),)
         cache = self._cache
         if cache is None or cache.key != key:
-            crop = crop_scene(
-                self.scene.points, pos[:, 0], cfg.n_points, self._crop_rng, origin=origin,
-                half_width=cfg.half_width, below=cfg.below, above=cfg.above,
-            )  # fmt: skip
+            crop = self._crop(pos[:, 0], origin)
             points = _points_to_window(torch.from_numpy(crop + origin), frame)[None]
             with torch.no_grad():
                 feature = self.model.encode_scene(points.to(self.model.offsets.device))
@@ -349,6 +355,33 @@ class StreamingSampler:
             return None, cache.feature
         points = _points_to_window(torch.from_numpy(cache.world_points), frame)[None]
         return points.float(), cache.feature
+
+    def _crop(self, heads: np.ndarray, origin: np.ndarray) -> np.ndarray:
+        """`crop_scene` of the scene around the window's heads (T, 3), from a kept subset.
+
+        The subset holds every scene point within PREFILTER_MARGIN of the boxes around all the
+        heads, in scene order, so crop_scene finds the same points in the same order and draws
+        the same random picks: the same crop, from a fraction of the points. It is rebuilt when
+        the body leaves it.
+        """
+        assert self.scene is not None
+        cfg = self.model.cfg.scene
+        below = np.array([cfg.half_width, cfg.below, cfg.half_width], np.float32)
+        above = np.array([cfg.half_width, cfg.above, cfg.half_width], np.float32)
+        lo, hi = heads.min(axis=0) - below, heads.max(axis=0) + above
+        sub = self._subset
+        if sub is None or (lo < sub.lo).any() or (hi > sub.hi).any():
+            lo, hi = lo - PREFILTER_MARGIN, hi + PREFILTER_MARGIN
+            pts = self.scene.points
+            sub = self._subset = _SceneSubset(lo, hi, pts[((pts >= lo) & (pts <= hi)).all(axis=1)])
+        # crop_scene reads points outside its boxes only when its boxes hold none (it then takes
+        # the nearest ones): a point in the first head's box (always one of them) rules that out.
+        box = crop_box_mask(sub.points, heads[0], cfg.half_width, cfg.below, cfg.above)
+        points = sub.points if box.any() else self.scene.points
+        return crop_scene(
+            points, heads, cfg.n_points, self._crop_rng, origin=origin,
+            half_width=cfg.half_width, below=cfg.below, above=cfg.above,
+        )  # fmt: skip
 
 
 def sample_batch(requests: Sequence[WindowRequest]) -> list[Tensor]:

@@ -17,6 +17,7 @@ Regenerate (only when a change of results is intended) with
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from pathlib import Path
 from typing import Any
@@ -27,8 +28,8 @@ import torch
 
 from model.config import S2FusionConfig, get_config
 from model.s2fusion import S2Fusion
-from model.sampler import run_offline
-from model.scene import Scene
+from model.sampler import StreamingSampler, run_offline
+from model.scene import Scene, crop_scene
 
 GOLDEN = Path(__file__).parent / "golden" / "sampler_windows.npz"
 TOL = {"rot6d": 1e-4, "root": 1e-5, "joints": 1e-5}
@@ -131,3 +132,22 @@ def _write() -> None:
 
 if __name__ == "__main__":
     _write()
+
+
+def test_the_crop_from_the_kept_subset_is_the_crop_of_the_whole_scene() -> None:
+    torch.manual_seed(0)
+    model = S2Fusion(get_config("tiny")).eval()
+    scene = _scene()
+    sampler = StreamingSampler(model, scene, seed=5)
+    cfg = model.cfg.scene
+    pos, _ = _walking(400)  # walks 16 m: off the 9 m floor at the end (the nearest-points case)
+    for end in range(model.cfg.window, 400, 23):
+        heads = pos[end - model.cfg.window : end, 0]
+        origin = np.array([heads[0, 0], 0.0, heads[0, 2]], np.float32)
+        rng = copy.deepcopy(sampler._crop_rng)
+        want = crop_scene(
+            scene.points, heads, cfg.n_points, rng, origin=origin,
+            half_width=cfg.half_width, below=cfg.below, above=cfg.above,
+        )  # fmt: skip
+        assert np.array_equal(sampler._crop(heads, origin), want)
+    assert sampler._subset is not None and len(sampler._subset.points) < len(scene.points)
