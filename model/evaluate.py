@@ -289,13 +289,32 @@ def evaluate_file(
 
 
 def _sdf(scene: Scene) -> Callable[[np.ndarray], np.ndarray] | None:
-    """The scene's signed distance for the penetration metric (None: floor test only)."""
+    """The scene's signed distance for the penetration metric (None: floor test only).
+
+    Exact signed distance costs O(points x faces) and dominated evaluation time, so when the mesh
+    is made of closed parts (the synthesized floor slab and boxes) it is computed only for points
+    inside some part's bounding box; every other point is outside the mesh (distance <= 0) and
+    gets 0, which is all the metric asks (depth > margin). Open meshes: exact everywhere.
+    """
     if scene.mesh is None:
         return None
+    parts = scene.mesh.split(only_watertight=False)
+    closed = len(parts) > 0 and all(p.is_watertight for p in parts)
+    bounds = np.stack([p.bounds for p in parts]) if closed else None  # (P, 2, 3)
 
     def sdf(q: np.ndarray) -> np.ndarray:
-        out = scene.signed_distance(q)
-        assert out is not None
+        q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
+        if bounds is None:
+            out = scene.signed_distance(q)
+            assert out is not None
+            return out
+        inside = (q[:, None] >= bounds[None, :, 0]) & (q[:, None] <= bounds[None, :, 1])
+        cand = np.all(inside, axis=-1).any(axis=1)
+        out = np.zeros(len(q))
+        if cand.any():
+            exact = scene.signed_distance(q[cand])
+            assert exact is not None
+            out[cand] = exact
         return out
 
     return sdf

@@ -14,7 +14,16 @@ from model.checkpoint import save_checkpoint
 from model.config import get_config
 from model.data.readers import read_mocap
 from model.data.retarget import retarget
-from model.evaluate import evaluate, evaluate_file, format_table, write_outputs
+from model.evaluate import (
+    _sdf,
+    clip_scene,
+    evaluate,
+    evaluate_file,
+    format_table,
+    load_ground_truth,
+    write_outputs,
+)
+from model.metrics import PENETRATION_MARGIN_M
 from model.s2fusion import S2Fusion
 from model.scene import load_scene
 from service.cli import evaluate as cli_evaluate
@@ -150,3 +159,20 @@ def test_cli_refuses_unknown_override(
     assert main([*argv, "--out", str(tmp_path / "m.json"), "--set", "window=8"]) == 2
     err = capsys.readouterr().err
     assert "window=8" in err and cli_evaluate.SET_KEYS in err
+
+
+def test_penetration_sdf_prefilter_matches_the_exact_distance() -> None:
+    """The bounding-box shortcut of the metric's signed distance decides 'deeper than the
+    margin inside' exactly as the full computation does, on points around a synthesized room."""
+    gt = load_ground_truth(CLIP, 30.0)
+    scene = clip_scene(gt)
+    rng = np.random.default_rng(0)
+    lo, hi = scene.mesh.bounds
+    q = rng.uniform(lo - 0.2, hi + 0.2, size=(3000, 3))
+    fast = _sdf(scene)
+    assert fast is not None
+    exact = scene.signed_distance(q)
+    got = fast(q)
+    assert 20 < (exact > PENETRATION_MARGIN_M).sum() < 2980  # both kinds of points are present
+    assert np.array_equal(got > PENETRATION_MARGIN_M, exact > PENETRATION_MARGIN_M)
+    assert np.allclose(got[got != 0], exact[got != 0])
