@@ -34,11 +34,13 @@ from model.eval_batch import InferenceSettings, apply
 from model.evaluate import (
     FileResult,
     GroundTruth,
+    clip_scene,
     evaluate_clips,
     load_ground_truth,
     summarize,
     val_files,
 )
+from model.scene import Scene
 
 SETS = ("bandai", "cmu")
 # (metric key, column title with unit) of the report's main tables.
@@ -201,9 +203,7 @@ def run_task(task: Task) -> str:
     """Evaluate one variant on one set and write its run JSON; returns its path."""
     torch.set_num_threads(task.threads)
     v = task.variant
-    with np.load(task.gt_cache) as z:
-        files = [Path(f) for f in z["files"].tolist()]
-    clips, labels = ground_truth(files, task.gt_cache)
+    files, clips, labels, scenes = _prepared(task.gt_cache, task.seed)
     model, meta = load_checkpoint(task.checkpoint)
     used = apply(model, v.settings)
     if v.mode == "offline":
@@ -223,7 +223,7 @@ def run_task(task: Task) -> str:
 
     results = evaluate_clips(
         model, clips, mode=v.mode, settings=v.settings, world_offset=v.world_offset,  # type: ignore[arg-type]
-        seed=task.seed, batch=task.batch, on_done=progress,
+        seed=task.seed, batch=task.batch, on_done=progress, clip_scenes=scenes,
     )  # fmt: skip
     summary = summarize(results)
     run = {
@@ -249,6 +249,22 @@ def run_task(task: Task) -> str:
     tmp.replace(task.out)  # a kill never leaves a half-written run that a rerun would skip
     _log(f"[report] wrote {task.out} ({run['seconds']:.0f} s)")
     return str(task.out)
+
+
+# Per process: each set's clips and their synthesized scenes, made once for all its runs.
+Prepared = tuple[list[Path], list[GroundTruth], list[str], list[Scene]]
+_PREPARED: dict[tuple[Path, int, int], Prepared] = {}
+
+
+def _prepared(cache: Path, seed: int) -> Prepared:
+    key = (cache, cache.stat().st_mtime_ns, seed)  # a rebuilt cache is read again
+    if key not in _PREPARED:
+        with np.load(cache) as z:
+            files = [Path(f) for f in z["files"].tolist()]
+        clips, labels = ground_truth(files, cache)
+        scenes = [clip_scene(gt, None, 0.0, seed) for gt in clips]
+        _PREPARED[key] = (files, clips, labels, scenes)
+    return _PREPARED[key]
 
 
 def spec(task: Task, files: list[Path]) -> dict[str, Any]:

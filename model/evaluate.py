@@ -157,14 +157,24 @@ def evaluate_clips(
     seed: int = 0,
     batch: int = 32,
     on_done: Callable[[int, FileResult], None] | None = None,
+    clip_scenes: Sequence[Scene] | None = None,
 ) -> list[FileResult]:
     """Every clip through the batched streaming sampler (`model.eval_batch`); offline mode sets
-    stride = window. The model's config should already carry `settings` (`eval_batch.apply`)."""
+    stride = window. The model's config should already carry `settings` (`eval_batch.apply`).
+
+    clip_scenes: each clip's scene at offset 0 (`clip_scene(gt, scene, 0.0, seed)`), when the
+    caller keeps them for several runs; they are then moved by `world_offset` like the motion.
+    """
     if mode not in ("streaming", "offline"):
         raise ValueError(f"unknown mode {mode!r}; expected 'streaming' or 'offline'")
     if mode == "offline":
         settings = dataclasses.replace(settings, stride=model.cfg.window)
-    scenes = [clip_scene(gt, scene, world_offset, seed) for gt in clips]
+    if clip_scenes is None:
+        scenes = [clip_scene(gt, scene, world_offset, seed) for gt in clips]
+    elif len(clip_scenes) != len(clips):
+        raise ValueError(f"{len(clip_scenes)} clip scenes for {len(clips)} clips")
+    else:
+        scenes = [_moved(sc, world_offset) for sc in clip_scenes]
     moved = [lifted(gt, world_offset) for gt in clips]
     # The baseline ignores the scene: no crops for it (its results do not change).
     jobs = [

@@ -18,6 +18,7 @@ from model.evaluate import (
     _sdf,
     clip_scene,
     evaluate,
+    evaluate_clips,
     evaluate_file,
     format_table,
     load_ground_truth,
@@ -176,3 +177,18 @@ def test_penetration_sdf_prefilter_matches_the_exact_distance() -> None:
     assert 20 < (exact > PENETRATION_MARGIN_M).sum() < 2980  # both kinds of points are present
     assert np.array_equal(got > PENETRATION_MARGIN_M, exact > PENETRATION_MARGIN_M)
     assert np.allclose(got[got != 0], exact[got != 0])
+
+
+def test_kept_clip_scenes_give_the_same_results(model: S2Fusion) -> None:
+    """A caller's scenes kept at offset 0 and moved per run equal scenes made for the run."""
+    gt = load_ground_truth(CLIP, 30.0)
+    kept = [clip_scene(gt, None, 0.0, 2)]
+    for offset in (0.0, 0.3):
+        made = evaluate_clips(model, [gt], mode="offline", world_offset=offset, seed=2)[0]
+        reused = evaluate_clips(
+            model, [gt], mode="offline", world_offset=offset, seed=2, clip_scenes=kept
+        )[0]
+        assert made.metrics == reused.metrics
+    assert kept[0].floor_height == clip_scene(gt, None, 0.0, 2).floor_height  # not moved in place
+    with pytest.raises(ValueError, match="2 clip scenes for 1 clips"):
+        evaluate_clips(model, [gt], clip_scenes=kept * 2)
