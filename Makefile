@@ -31,7 +31,8 @@ test: lint unit
 CHECKPOINTS ?= checkpoints
 DATA ?= ../shared/data/mocap
 EVAL_OUT ?= eval
-HISTORY ?= $(wildcard $(CHECKPOINTS)/*history.jsonl $(CHECKPOINTS)/*/*history.jsonl)
+HISTORY ?= $(wildcard $(CHECKPOINTS)/*history.jsonl $(CHECKPOINTS)/*/*history.jsonl \
+  $(CHECKPOINTS)/*/*/history.jsonl)
 EVAL_ARGS ?=
 eval-report: $(STAMP)
 	$(BIN)/python bench/eval_report.py --checkpoints $(CHECKPOINTS) \

@@ -413,6 +413,12 @@ def plot_per_joint(runs: dict[str, dict[str, dict[str, Any]]], path: Path) -> bo
     return True
 
 
+def _run_name(history: Path) -> str:
+    """`run/history.jsonl` → run; `full-300.history.jsonl` → full-300."""
+    stem = history.name.removesuffix(".jsonl").removesuffix("history").rstrip("._-")
+    return stem or history.parent.name
+
+
 def plot_losses(histories: list[Path], path: Path) -> bool:
     import matplotlib
 
@@ -427,7 +433,7 @@ def plot_losses(histories: list[Path], path: Path) -> bool:
             try:
                 p = json.loads(line)
                 points.setdefault(p["part"], []).append(
-                    (h.parent.name, p["split"], int(p["step"]), float(p["loss"]))
+                    (_run_name(h), p["split"], int(p["step"]), float(p["loss"]))
                 )
             except (ValueError, KeyError, TypeError) as exc:
                 raise ValueError(f"{h}:{lineno}: not a history line ({exc})") from exc
