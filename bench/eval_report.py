@@ -95,13 +95,13 @@ def variants(args: argparse.Namespace) -> list[Variant]:
         out.append(
             Variant(name, "s2fusion.pt", "streaming", InferenceSettings(n, overrides={key: False}))
         )
-    for name in ("full-300", "no-scene-300", "no-pae-300"):
+    for name in ("full-200", "no-scene-200", "no-pae-200"):
         out.append(Variant(name, f"ablations/{name}.pt", "streaming", ablate))
     shift_sets = tuple(args.shift_sets)
     for base, ckpt in (
         (f"full@stride{n}", "s2fusion.pt"),
-        ("full-300", None),
-        ("no-scene-300", None),
+        ("full-200", None),
+        ("no-scene-200", None),
     ):
         path = ckpt or f"ablations/{base}.pt"
         for word, off in (("up", SHIFT), ("down", -SHIFT)):
@@ -305,7 +305,7 @@ def load_runs(out: Path) -> dict[str, dict[str, dict[str, Any]]]:
 def shift_rows(runs: dict[str, dict[str, dict[str, Any]]], n: int) -> list[dict[str, Any]]:
     rows = []
     for set_name, by_variant in runs.items():
-        for base in (f"full@stride{n}", "full-300", "no-scene-300"):
+        for base in (f"full@stride{n}", "full-200", "no-scene-200"):
             ref = by_variant.get(base)
             for suffix, off in (("", 0.0), (f"_up{SHIFT:g}m", SHIFT), (f"_down{SHIFT:g}m", -SHIFT)):
                 run = by_variant.get(base + suffix)
@@ -414,7 +414,7 @@ def plot_per_joint(runs: dict[str, dict[str, dict[str, Any]]], path: Path) -> bo
 
 
 def _run_name(history: Path) -> str:
-    """`run/history.jsonl` → run; `full-300.history.jsonl` → full-300."""
+    """`run/history.jsonl` → run; `full-200.history.jsonl` → full-200."""
     stem = history.name.removesuffix(".jsonl").removesuffix("history").rstrip("._-")
     return stem or history.parent.name
 

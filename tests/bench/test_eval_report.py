@@ -53,11 +53,11 @@ def layout(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     data_info = {"val_clips": ["02_01"]}
     save_checkpoint(ckpts / "s2fusion.pt", S2Fusion(tiny()), data=data_info)
     save_checkpoint(ckpts / "baseline.pt", Baseline(tiny()), data=data_info)
-    save_checkpoint(ckpts / "ablations" / "full-300.pt", S2Fusion(tiny()))
+    save_checkpoint(ckpts / "ablations" / "full-200.pt", S2Fusion(tiny()))
     no_scene = tiny()
     no_scene.use_scene = False
-    save_checkpoint(ckpts / "ablations" / "no-scene-300.pt", S2Fusion(no_scene))
-    # no-pae-300.pt left out: its rows must be skipped with a warning.
+    save_checkpoint(ckpts / "ablations" / "no-scene-200.pt", S2Fusion(no_scene))
+    # no-pae-200.pt left out: its rows must be skipped with a warning.
     history = root / "history.jsonl"
     lines = [
         {"part": part, "step": step, "split": split, "loss": 1.0 / step}
@@ -81,16 +81,16 @@ def test_quick_report_end_to_end_and_resume(
     assert eval_report.main(argv) == 0
     captured = capsys.readouterr()
     summary = json.loads(captured.out)
-    # Every variant on both sets, the scene shifts on bandai only, none of no-pae-300.pt's.
+    # Every variant on both sets, the scene shifts on bandai only, none of no-pae-200.pt's.
     all_variants = eval_report.variants(eval_report.parse_args(argv))
     expected = {
         (v.name, s)
         for v in all_variants
         for s in ("bandai", "cmu")
-        if s in v.sets and v.checkpoint != "ablations/no-pae-300.pt"
+        if s in v.sets and v.checkpoint != "ablations/no-pae-200.pt"
     }
     assert summary["runs_done"] == len(expected) and summary["runs_skipped"] == 0
-    assert "no-pae-300.pt missing" in captured.err and "ETA" in captured.err
+    assert "no-pae-200.pt missing" in captured.err and "ETA" in captured.err
     runs = {p.stem for p in (out / "runs").glob("*.json")}
     assert runs == {f"{v}__{s}" for v, s in expected}
 
@@ -102,7 +102,7 @@ def test_quick_report_end_to_end_and_resume(
     assert report["sets"]["bandai"]["no-prior"]["settings"]["use_prior"] is False
     assert len(row["per_joint_mpjpe_mm"]) == 22
     shifts = {(r["model"], r["offset_m"]) for r in report["scene_shift"]}
-    assert ("no-scene-300", -0.3) in shifts and ("full@stride8", 0.3) in shifts
+    assert ("no-scene-200", -0.3) in shifts and ("full@stride8", 0.3) in shifts
     worst = report["worst_clips"]["bandai"]
     assert worst[0]["clip"] == "02_01.amc.gz" and worst[0]["label"] == "bow / active"
     assert report["worst_clips"]["cmu"][0]["label"] == "cmu"
