@@ -177,7 +177,10 @@ def main() -> int:
     p.add_argument("--no-guidance", action="store_true", help="same as --guidance off")
     p.add_argument("--max-batch", type=int, default=None, help="server max_batch (default 4)")
     p.add_argument(
-        "--torch-threads", type=int, default=None, help="server torch threads (OMP_NUM_THREADS)"
+        "--torch-threads",
+        type=int,
+        default=None,
+        help="model worker torch threads (S2STREAM_MODEL_THREADS; default: the service's, 1)",
     )
     p.add_argument("--seconds", type=float, default=12.0)
     p.add_argument("--warmup", type=float, default=4.0)
@@ -195,8 +198,8 @@ def main() -> int:
     env = dict(os.environ, S2STREAM_DATA_DIR=str(tmp), S2STREAM_MAX_SESSIONS="16")
     if args.max_batch is not None:
         env["S2STREAM_MAX_BATCH"] = str(args.max_batch)
-    if args.torch_threads is not None:  # torch reads it at start-up for its intra-op pool
-        env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(args.torch_threads)
+    if args.torch_threads is not None:  # the worker sets it in its own thread at start
+        env["S2STREAM_MODEL_THREADS"] = str(args.torch_threads)
     proc = subprocess.Popen(
         [sys.executable, "-c", MAIN, "serve", "--untrained", "--port", str(port)],
         cwd=REPO,
@@ -227,7 +230,7 @@ def main() -> int:
                 "jitter 3 ms",
                 "sampler_requested": sampler,
                 "strides": strides or "server default",
-                "torch_threads": args.torch_threads or "torch default",
+                "torch_threads": args.torch_threads or "service default (1)",
                 "max_batch": args.max_batch or 4,
                 "seconds_per_level": args.seconds,
                 "cpu_count": os.cpu_count(),

@@ -248,10 +248,10 @@ def realtime() -> S2FusionConfig:
         diffusion=DiffusionConfig(steps=2, t_start=200),
         # 4 layers: 0.82 M parameters, close to the denoiser's 0.88 M (a fair comparison).
         baseline=BaselineConfig(d_model=128, n_layers=4, n_heads=4, ff_dim=512),
-        # ~6 h of one CPU thread at the s/step measured on this machine (docs/training.md); the
-        # baseline gets the denoiser's step budget (same batch) for a fair comparison.
+        # What the shipped checkpoint got on this machine's CPU (docs/training.md): ~3 h 40 min
+        # of one thread; the baseline gets the denoiser's step budget (same batch).
         train=TrainConfig(
-            steps_pae=1000, steps_prior=1500, steps_denoiser=2500, steps_baseline=2500
+            steps_pae=1000, steps_prior=1500, steps_denoiser=700, steps_baseline=700
         ),
     )
 

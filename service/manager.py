@@ -39,7 +39,9 @@ class SessionManager:
         )
         self.scenes = SceneStore(settings.scenes_dir, n_points=settings.scene_points)
         self.worker = ModelWorker(
-            max_backlog=settings.max_model_backlog, max_batch=settings.max_batch
+            max_backlog=settings.max_model_backlog,
+            max_batch=settings.max_batch,
+            threads=settings.model_threads,
         )
         self.sessions: dict[str, Session] = {}
         self.source_inject = dict(source_inject or {})

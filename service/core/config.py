@@ -59,6 +59,9 @@ class Settings(BaseSettings):
     sampler_guidance: bool = False
     # Worker: frames a session may have waiting for the model before the oldest are dropped.
     max_model_backlog: int = Field(default=40, ge=1)
+    # Torch intra-op threads of the model worker (None: torch's default, one per core). One
+    # leaves the other core to ingest, assembly and sockets; bench/latency.py --torch-threads.
+    model_threads: int | None = Field(default=1, ge=1)
     # Most session windows stacked into one forward pass (1: every window on its own).
     max_batch: int = Field(default=4, ge=1)  # measured: per-window cost falls up to 4 on CPU
     # Assembler timing (ms): hold a silent tracker, then mark it lost.
