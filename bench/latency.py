@@ -182,6 +182,12 @@ def main() -> int:
         default=None,
         help="model worker torch threads (S2STREAM_MODEL_THREADS; default: the service's, 1)",
     )
+    p.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=None,
+        help="model (default: the shipped checkpoints/s2fusion.pt; random weights without one)",
+    )
     p.add_argument("--seconds", type=float, default=12.0)
     p.add_argument("--warmup", type=float, default=4.0)
     args = p.parse_args()
@@ -200,8 +206,12 @@ def main() -> int:
         env["S2STREAM_MAX_BATCH"] = str(args.max_batch)
     if args.torch_threads is not None:  # the worker sets it in its own thread at start
         env["S2STREAM_MODEL_THREADS"] = str(args.torch_threads)
+    ckpt = args.checkpoint or REPO / "checkpoints" / "s2fusion.pt"
+    if args.checkpoint is not None and not ckpt.is_file():
+        raise SystemExit(f"--checkpoint: no file at {ckpt}")
+    model = ["--checkpoint", str(ckpt)] if ckpt.is_file() else ["--untrained"]
     proc = subprocess.Popen(
-        [sys.executable, "-c", MAIN, "serve", "--untrained", "--port", str(port)],
+        [sys.executable, "-c", MAIN, "serve", *model, "--port", str(port)],
         cwd=REPO,
         env=env,
         stdout=subprocess.DEVNULL,
