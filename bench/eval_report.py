@@ -504,7 +504,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--shift-sets", nargs="+", choices=SETS, default=["bandai"], help="sets of the ±0.3 m runs"
     )
-    p.add_argument("--stride-ablations", type=int, default=30, help="stride of the ablation rows")
+    p.add_argument("--stride-ablations", type=int, default=60, help="stride of the ablation rows")
     # The service's latency mode (docs/training.md); the *-streaming rows use these.
     p.add_argument("--service-stride", type=int, default=1, help="*-streaming rows' stride")
     p.add_argument("--service-steps", type=int, default=1, help="*-streaming rows' steps K")

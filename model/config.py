@@ -249,10 +249,8 @@ def realtime() -> S2FusionConfig:
         # 4 layers: 0.82 M parameters, close to the denoiser's 0.88 M (a fair comparison).
         baseline=BaselineConfig(d_model=128, n_layers=4, n_heads=4, ff_dim=512),
         # What the shipped checkpoint got on this machine's CPU (docs/training.md): ~3 h 40 min
-        # of one thread; the baseline gets the denoiser's step budget (same batch).
-        train=TrainConfig(
-            steps_pae=1000, steps_prior=1500, steps_denoiser=700, steps_baseline=700
-        ),
+        # of one thread; the denoiser run was cut at 600 steps to leave time for evaluation.
+        train=TrainConfig(steps_pae=1000, steps_prior=1500, steps_denoiser=600, steps_baseline=700),
     )
 
 

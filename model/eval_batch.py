@@ -16,16 +16,15 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from model.config import S2FusionConfig
-from model.rotations import matrix_to_rot6d
 from model.sampler import (
     OfflineResult,
     PoseFrame,
     StreamingSampler,
     WindowModel,
     WindowRequest,
+    collect_frames,
     sample_batch,
 )
 from model.scene import Scene
@@ -160,7 +159,7 @@ def run_batched(
             lane.frames += chunk
         for lane in [ln for ln in lanes if _finished(ln)]:
             lanes.remove(lane)
-            res = _collect(lane.frames, lane.seams)
+            res = collect_frames(lane.frames, lane.seams)
             results[lane.index] = res
             if on_done is not None:
                 on_done(lane.index, res)
@@ -197,14 +196,3 @@ def _advance(lane: _Lane) -> WindowRequest | None:
 
 def _finished(lane: _Lane) -> bool:
     return lane.t == len(lane.job.tracker_pos) and lane.sampler.pending == 0
-
-
-def _collect(frames: list[PoseFrame], seams: list[int]) -> OfflineResult:
-    local = np.stack([f.local_rot for f in frames])
-    return OfflineResult(
-        local_rot=local,
-        root=np.stack([f.root_translation for f in frames]),
-        joints=np.stack([f.joints for f in frames]),
-        rot6d=matrix_to_rot6d(torch.from_numpy(local)).reshape(len(frames), -1).numpy(),
-        seams=seams,
-    )

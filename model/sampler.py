@@ -493,6 +493,11 @@ def run_offline(
     if tail and frames:
         seams.append(tail[0].index)
     frames += tail
+    return collect_frames(frames, seams)
+
+
+def collect_frames(frames: list[PoseFrame], seams: list[int]) -> OfflineResult:
+    """A clip's published frames as arrays (shared with the batched evaluation)."""
     local = np.stack([f.local_rot for f in frames])
     return OfflineResult(
         local_rot=local,

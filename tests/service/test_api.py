@@ -20,6 +20,7 @@ ADMIN, SUB, ING = "admin-token-1", "subscribe-token-1", "ingest-token-1"
 def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
     settings = Settings(
         untrained=True,
+        checkpoint_dir=tmp_path_factory.mktemp("no-checkpoints"),  # random weights, even if shipped
         admin_token=ADMIN,
         subscribe_token=SUB,
         ingest_token=ING,

@@ -34,7 +34,9 @@ def _replay_session(server: Server, recording: Path, **extra: object) -> str:
     return str(server.rest().create_session(body)["id"])
 
 
-def test_untrained_stream_to_json_and_binary_clients(server: Server, walk_recording: Path) -> None:
+def test_stream_to_json_and_binary_clients(server: Server, walk_recording: Path) -> None:
+    # The fixture's `--untrained` applies only while no checkpoint is shipped.
+    untrained = shipped_checkpoint(CHECKPOINTS) is None
     sid = _replay_session(server, walk_recording)
     url = server.rest().ws_url(sid)
 
@@ -52,21 +54,21 @@ def test_untrained_stream_to_json_and_binary_clients(server: Server, walk_record
         assert hello["skeleton"]["joint_names"] == list(JOINT_NAMES)
         assert hello["skeleton"]["parents"] == list(PARENTS)
         assert np.asarray(hello["skeleton"]["rest_positions"]).shape == (22, 3)
-        assert hello["fps"] == 30.0 and hello["untrained"] is True
+        assert hello["fps"] == 30.0 and hello["untrained"] is untrained
         assert len(frames) >= 90
         seqs = [f.seq for f in frames]
         assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
         for f in frames:
             assert f.rotations.shape == (22, k) and f.joints is not None
             assert np.isfinite(f.rotations).all() and np.isfinite(f.joints).all()
-            assert f.flags & FrameFlag.UNTRAINED
+            assert bool(f.flags & FrameFlag.UNTRAINED) is untrained
             assert 0 < f.t_capture_ns <= f.t_assembled_ns <= f.t_model_start_ns
             assert f.t_model_start_ns <= f.t_model_end_ns <= f.t_publish_ns
         # Quaternions are unit; the body stands where the replayed head is (root placed by it).
         if k == 4:
             np.testing.assert_allclose(np.linalg.norm(frames[0].rotations, axis=1), 1, atol=1e-4)
     info = server.rest().session(sid)
-    assert info["state"] == "live" and info["untrained"] is True
+    assert info["state"] == "live" and info["untrained"] is untrained
     assert info["source"]["errors"]["crc"] == 0 and info["source"]["samples"] > 0
     server.rest().delete_session(sid)
 

@@ -65,7 +65,12 @@ def test_metrics_rise_and_a_lost_device_degrades_only_its_session(
     dev = FakeHidDevice(0x1209, 0x0007, serial="A")
     api = FakeHidApi([dev])
     settings = Settings(
-        untrained=True, admin_token=ADMIN, subscribe_token=SUB, data_dir=tmp_path, max_sessions=4
+        untrained=True,
+        checkpoint_dir=tmp_path / "no-checkpoints",  # the untrained model even if one is shipped
+        admin_token=ADMIN,
+        subscribe_token=SUB,
+        data_dir=tmp_path,
+        max_sessions=4,
     )
     player = Player(walk_recording, HidSink(dev), PlayerOptions(loop=True)).start()
     try:
