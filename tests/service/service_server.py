@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import os
+import queue
 import socket
 import ssl
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
 from dataclasses import dataclass
@@ -22,6 +24,33 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def start_demo(port: int, data_dir: Path) -> tuple[subprocess.Popen[str], str]:
+    """`s2stream demo` on `port`, once its banner (ending with the Ctrl+C line) is printed:
+    the process and the banner text. Each line is awaited at most 120 s; an early exit raises."""
+    env = dict(os.environ, S2STREAM_DATA_DIR=str(data_dir))
+    proc = subprocess.Popen(
+        [sys.executable, "-u", "-c", _MAIN, "demo", "--port", str(port)],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout or ()], daemon=True).start()
+    out: list[str] = []
+    try:
+        while not any("Ctrl+C" in x for x in out):
+            if proc.poll() is not None and lines.empty():
+                raise RuntimeError("demo exited:\n" + "".join(out))
+            out.append(lines.get(timeout=120))
+    except BaseException:
+        proc.terminate()
+        proc.wait(timeout=30)
+        raise
+    return proc, "".join(out)
 
 
 @dataclass

@@ -9,21 +9,16 @@ both (`.ci/run`). Screenshots are saved in the test's tmp dir (`view-1.png`, `vi
 from __future__ import annotations
 
 import os
-import queue
 import shutil
-import subprocess
-import sys
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from service_server import REPO, free_port
+from service_server import free_port, start_demo
 
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
-MAIN = "import sys; from service.cli import main; sys.exit(main(sys.argv[1:]))"
 # The skeleton's colours in view3d.js (bones 255,158,28; joints 255,204,102): reddish-orange
 # with blue low, which neither the grey scene points nor the trackers (red/green/blue) match.
 # Reads the skeleton's box and the canvas in one JS turn, so the box matches the pixels drawn
@@ -65,23 +60,8 @@ def _playwright() -> Any:
 @pytest.fixture
 def demo(tmp_path: Path) -> Iterator[str]:
     port = free_port()
-    env = dict(os.environ, S2STREAM_DATA_DIR=str(tmp_path / "var"))
-    proc = subprocess.Popen(
-        [sys.executable, "-u", "-c", MAIN, "demo", "--port", str(port)],
-        cwd=REPO,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    lines: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout or ()], daemon=True).start()
-    out: list[str] = []
+    proc, _ = start_demo(port, tmp_path / "var")
     try:
-        while not any("Ctrl+C" in x for x in out):
-            if proc.poll() is not None:
-                raise RuntimeError("demo exited:\n" + "".join(out))
-            out.append(lines.get(timeout=120))  # bounded wait for the banner
         yield f"http://127.0.0.1:{port}"
     finally:
         proc.terminate()

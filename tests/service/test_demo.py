@@ -3,41 +3,21 @@
 from __future__ import annotations
 
 import asyncio
-import os
-import queue
 import re
-import subprocess
-import sys
-import threading
 from pathlib import Path
 
 import pytest
-from service_server import REPO, free_port
+from service_server import REPO, free_port, start_demo
 
 from service.client import PoseStream
-
-MAIN = "import sys; from service.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
 @pytest.mark.slow
 def test_demo_serves_a_live_session_and_prints_the_urls(tmp_path: Path) -> None:
     port = free_port()
-    env = dict(os.environ, S2STREAM_DATA_DIR=str(tmp_path))
-    proc = subprocess.Popen(
-        [sys.executable, "-u", "-c", MAIN, "demo", "--port", str(port)],
-        cwd=REPO,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    lines: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout or ()], daemon=True).start()
-    out: list[str] = []
+    proc, text = start_demo(port, tmp_path)
     try:
-        while not any("stop" in x and "Ctrl+C" in x for x in out):
-            out.append(lines.get(timeout=120))  # bounded wait for the banner
-        text = "".join(out)
+        assert any("stop" in x and "Ctrl+C" in x for x in text.splitlines())
         no_checkpoint = not list((REPO / "checkpoints").glob("*.pt"))
         if no_checkpoint:
             assert "RANDOM WEIGHTS" in text and "UNTRAINED" in text
