@@ -72,8 +72,32 @@ class Diffusion:
         a, s = self._coef(t, x0)
         return a * x0 + s * noise
 
-    def sample_t(self, batch: int, generator: torch.Generator | None = None) -> Tensor:
-        return torch.randint(0, self.timesteps, (batch,), generator=generator)
+    def sample_t(
+        self,
+        batch: int,
+        generator: torch.Generator | None = None,
+        focus: float = 0.0,
+        focus_max: int = 0,
+    ) -> Tensor:
+        """Training timesteps: a `focus` fraction uniform in [0, focus_max], the rest in [0, T)."""
+        t = torch.randint(0, self.timesteps, (batch,), generator=generator)
+        if focus <= 0.0:
+            return t
+        low = torch.randint(0, focus_max + 1, (batch,), generator=generator)
+        pick = torch.rand((batch,), generator=generator) < focus
+        return torch.where(pick, low, t)
+
+    def precondition(
+        self, t: Tensor, like: Tensor, sigma_data: float
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """EDM coefficients for x_t at t (B,): (x̃ scale 1/√ᾱ, c_in, c_skip, c_out), each
+        broadcastable to `like`. With x̃ = x_t/√ᾱ = x₀ + σε, σ² = (1 − ᾱ)/ᾱ:
+        x̂₀ = c_skip·x̃ + c_out·G(c_in·x̃)."""
+        a, _ = self._coef(t, like)
+        var = (1.0 - a.square()) / a.square()
+        sd2 = sigma_data**2
+        total = var + sd2
+        return 1.0 / a, total.rsqrt(), sd2 / total, (var * sd2 / total).sqrt()
 
     def sample(
         self,

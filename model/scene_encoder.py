@@ -11,6 +11,7 @@ import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -38,20 +39,46 @@ def default_levels(n_points: int, width: int = 64) -> tuple[SetAbstraction, SetA
 def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:
     """Indices (B, m) of m points picked greedily farthest from those already picked.
 
-    Starts at index 0 (crops are randomly ordered, so that is a random point); O(m·P).
+    Starts at index 0 (crops are randomly ordered, so that is a random point); O(m·P). The loop
+    is sequential, so on the CPU it runs in numpy: on these small arrays a numpy op costs a tenth
+    of a torch op, and the scene re-encode (the service's slowest frame) is mostly this loop.
     """
+    m = min(m, xyz.shape[1])
+    with torch.no_grad():
+        if xyz.device.type == "cpu":
+            return torch.from_numpy(_fps_numpy(xyz.detach().numpy(), m))
+        return _fps_torch(xyz, m)
+
+
+def _fps_numpy(xyz: np.ndarray, m: int) -> np.ndarray:
     b, p, _ = xyz.shape
-    m = min(m, p)
+    x, y, z = (np.ascontiguousarray(xyz[..., k]) for k in range(3))  # (B, P) each
+    idx = np.zeros((b, m), dtype=np.int64)
+    nearest = np.full((b, p), np.inf, dtype=xyz.dtype)
+    last = np.zeros(b, dtype=np.int64)
+    rows = np.arange(b)
+    for i in range(m):
+        idx[:, i] = last
+        # (dx² + dy²) + dz²: the order torch's sum over the last axis adds them in
+        d = np.square(x - x[rows, last, None])
+        d += np.square(y - y[rows, last, None])
+        d += np.square(z - z[rows, last, None])
+        np.minimum(nearest, d, out=nearest)
+        last = nearest.argmax(axis=1)
+    return idx
+
+
+def _fps_torch(xyz: Tensor, m: int) -> Tensor:
+    b, p, _ = xyz.shape
     idx = torch.zeros(b, m, dtype=torch.long, device=xyz.device)
     nearest = torch.full((b, p), float("inf"), device=xyz.device, dtype=xyz.dtype)
     last = torch.zeros(b, dtype=torch.long, device=xyz.device)
     rows = torch.arange(b, device=xyz.device)
-    with torch.no_grad():
-        for i in range(m):
-            idx[:, i] = last
-            d = ((xyz - xyz[rows, last].unsqueeze(1)) ** 2).sum(-1)
-            nearest = torch.minimum(nearest, d)
-            last = nearest.argmax(dim=1)
+    for i in range(m):
+        idx[:, i] = last
+        d = ((xyz - xyz[rows, last].unsqueeze(1)) ** 2).sum(-1)
+        nearest = torch.minimum(nearest, d)
+        last = nearest.argmax(dim=1)
     return idx
 
 
