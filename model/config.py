@@ -48,9 +48,6 @@ class DenoiserConfig:
     ff_dim: int = 1024
     dropout: float = 0.1
     activation: Literal["gelu", "relu"] = "gelu"
-    # > 0: EDM preconditioning (Karras et al. 2022) with this data std: x̂₀ = c_skip·x̃ + c_out·G,
-    # so at low noise the identity is built in instead of learnt. 0: G predicts x̂₀ directly.
-    sigma_data: float = 0.0
 
 
 @dataclass
@@ -110,8 +107,8 @@ class TrainConfig:
     w_fk: float = 0.5  # prior's FK geometric loss
     w_simple: float = 1.0
     w_fk_denoiser: float = 1.0  # paper eq. (10): L_simple + L_geometric
-    # Denoiser timesteps: this fraction drawn from [0, t_focus_max] (the jump-start range the
-    # sampler uses), the rest from [0, timesteps).
+    # Denoiser timesteps: this fraction drawn from [0, t_focus_max] (around the jump-start the
+    # sampler uses), the rest from [0, timesteps). 0: uniform, as in the paper.
     t_focus: float = 0.0
     t_focus_max: int = 200
     seed: int = 0
@@ -154,8 +151,6 @@ class S2FusionConfig:
             sub = getattr(self, part)
             if sub.d_model % sub.n_heads:
                 raise ValueError(f"{part}.d_model must be divisible by {part}.n_heads")
-        if self.denoiser.sigma_data < 0:
-            raise ValueError(f"denoiser.sigma_data must be >= 0, got {self.denoiser.sigma_data}")
         tr = self.train
         if not 0.0 <= tr.t_focus <= 1.0:
             raise ValueError(f"train.t_focus must be in [0, 1], got {tr.t_focus}")
@@ -259,23 +254,14 @@ def realtime() -> S2FusionConfig:
         stride=10,
         prior=PriorConfig(d_model=128, enc_layers=3, dec_layers=3, ff_dim=512, latent_dim=128),
         pae=PaeConfig(channels=6, hidden=32, kernel=25),
-        # Preconditioned (σ_data 0.5, the std of the rot6d motion): trained from x̂₀ directly,
-        # the small denoiser learnt to ignore x_t and undid the prior's better estimate.
-        denoiser=DenoiserConfig(d_model=128, n_layers=4, n_heads=4, ff_dim=512, sigma_data=0.5),
+        denoiser=DenoiserConfig(d_model=128, n_layers=4, n_heads=4, ff_dim=512),
         scene=SceneConfig(out_dim=128, n_points=1024),
         diffusion=DiffusionConfig(steps=2, t_start=200),
         # 4 layers: 0.82 M parameters, close to the denoiser's 0.88 M (a fair comparison).
         baseline=BaselineConfig(d_model=128, n_layers=4, n_heads=4, ff_dim=512),
-        # What the shipped checkpoint got on this machine's CPU (docs/training.md); the denoiser
-        # gets the baseline's 700 steps, half of its timesteps in the jump-start range.
-        train=TrainConfig(
-            steps_pae=1000,
-            steps_prior=1500,
-            steps_denoiser=700,
-            steps_baseline=700,
-            t_focus=0.5,
-            t_focus_max=200,
-        ),
+        # What the shipped checkpoint got on this machine's CPU (docs/training.md): ~3 h 40 min
+        # of one thread; the denoiser run was cut at 600 steps to leave time for evaluation.
+        train=TrainConfig(steps_pae=1000, steps_prior=1500, steps_denoiser=600, steps_baseline=700),
     )
 
 

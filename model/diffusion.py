@@ -87,18 +87,6 @@ class Diffusion:
         pick = torch.rand((batch,), generator=generator) < focus
         return torch.where(pick, low, t)
 
-    def precondition(
-        self, t: Tensor, like: Tensor, sigma_data: float
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """EDM coefficients for x_t at t (B,): (x̃ scale 1/√ᾱ, c_in, c_skip, c_out), each
-        broadcastable to `like`. With x̃ = x_t/√ᾱ = x₀ + σε, σ² = (1 − ᾱ)/ᾱ:
-        x̂₀ = c_skip·x̃ + c_out·G(c_in·x̃)."""
-        a, _ = self._coef(t, like)
-        var = (1.0 - a.square()) / a.square()
-        sd2 = sigma_data**2
-        total = var + sd2
-        return 1.0 / a, total.rsqrt(), sd2 / total, (var * sd2 / total).sqrt()
-
     def sample(
         self,
         predict: Predictor,

@@ -136,31 +136,12 @@ class S2Fusion(nn.Module):
             t = t.to(batch.motion.device)
             x_t = self.diffusion.q_sample(batch.motion, t, torch.randn_like(batch.motion))
             scene = self.encode_scene(batch.scene_points)
-            x0, weight = self.predict_x0(x_t, t, cond, scene, batch.mask)
-            simple = masked_mean((x0 - batch.motion).square() * weight, batch.mask)
+            x0 = self.denoiser(x_t, t, cond, scene, batch.mask)
+            simple = masked_mean((x0 - batch.motion).square(), batch.mask)
             fk = masked_mean((_fk_positions(x0, self.offsets) - target_fk).square(), batch.mask)
             total = tc.w_simple * simple + tc.w_fk_denoiser * fk
             return total, {"simple": float(simple.detach()), "fk": float(fk.detach())}
         raise ValueError(f"unknown part {part!r}; expected one of {PARTS}")
-
-    def predict_x0(
-        self,
-        x_t: Tensor,
-        t: Tensor,
-        cond: Tensor,
-        scene_feature: Tensor | None,
-        mask: Tensor | None = None,
-        start: int = 0,
-    ) -> tuple[Tensor, Tensor]:
-        """x̂₀ from the denoiser, and the loss weight that makes its error unit-scaled: with
-        preconditioning (σ_data/c_out)², so every noise level trains alike (EDM); else 1."""
-        sd = self.cfg.denoiser.sigma_data
-        if sd <= 0.0:
-            return self.denoiser(x_t, t, cond, scene_feature, mask, start), x_t.new_ones(())
-        to_tilde, c_in, c_skip, c_out = self.diffusion.precondition(t, x_t, sd)
-        x_tilde = x_t * to_tilde
-        g = self.denoiser(x_tilde * c_in, t, cond, scene_feature, mask, start)
-        return c_skip * x_tilde + c_out * g, (sd / c_out).square()
 
     # --- inference ---------------------------------------------------------------------------
 
@@ -202,7 +183,7 @@ class S2Fusion(nn.Module):
                 t_start = cfg.diffusion.timesteps - 1
 
         def predict(x_t: Tensor, t: Tensor) -> Tensor:
-            return self.predict_x0(x_t, t, cond, scene_feature, start=start)[0]
+            return self.denoiser(x_t, t, cond, scene_feature, start=start)
 
         return self.diffusion.sample(
             predict,

@@ -52,6 +52,11 @@ def test_validation() -> None:
         S2FusionConfig.from_dict(data)
     with pytest.raises(ValueError, match="unknown config"):
         get_config("huge")
+    for key, bad in (("t_focus", 1.5), ("t_focus_max", 1000)):
+        data = paper().to_dict()
+        data["train"][key] = bad
+        with pytest.raises(ValueError, match=f"train.{key}"):
+            S2FusionConfig.from_dict(data)
 
 
 def _batch(b: int = 2, n: int = 5) -> Batch:

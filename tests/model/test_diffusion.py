@@ -134,32 +134,10 @@ def test_guidance_steps_against_the_gradient() -> None:
 def test_focused_timesteps_fall_in_the_jump_start_range() -> None:
     d = Diffusion(DiffusionConfig())
     g = torch.Generator().manual_seed(0)
-    assert torch.equal(
-        d.sample_t(500, torch.Generator().manual_seed(1)),
-        d.sample_t(500, torch.Generator().manual_seed(1), 0.0, 200),
-    )
+    plain = d.sample_t(500, torch.Generator().manual_seed(1))
+    assert torch.equal(plain, d.sample_t(500, torch.Generator().manual_seed(1), 0.0, 200))
     all_low = d.sample_t(2000, g, 1.0, 200)
     assert int(all_low.max()) <= 200 and int(all_low.min()) >= 0
     half = d.sample_t(4000, g, 0.5, 200)
-    low = int((half <= 200).sum())
     # half focused plus a fifth of the uniform rest: 0.5 + 0.5 * 201/1000 ≈ 0.60 of 4000
-    assert 2200 < low < 2600 and int(half.max()) > 900
-
-
-def test_preconditioning_recovers_x0_from_the_ideal_output_and_skips_at_low_noise() -> None:
-    d = Diffusion(DiffusionConfig())
-    x0, eps = torch.randn(3, 8, 6), torch.randn(3, 8, 6)
-    t = torch.tensor([0, 200, 999])
-    x_t = d.q_sample(x0, t, eps)
-    to_tilde, c_in, c_skip, c_out = d.precondition(t, x_t, 0.5)
-    x_tilde = x_t * to_tilde
-    ideal = (x0 - c_skip * x_tilde) / c_out  # what the network learns to output
-    torch.testing.assert_close(c_skip * x_tilde + c_out * ideal, x0, atol=1e-4, rtol=0)
-    skip, out = c_skip.flatten(), c_out.flatten()
-    assert skip[0] > 0.999 and out[0] < 0.01  # nearly clean: the identity, built in
-    assert (skip[1:] < skip[:-1]).all() and (out[1:] > out[:-1]).all()
-    assert out[-1] == pytest.approx(0.5, rel=1e-2)  # pure noise: the data's scale
-    # c_in makes the network's input unit-variance for data of std σ_data
-    torch.testing.assert_close(
-        c_in.flatten().square() * ((1 - d.alpha_bar[t]) / d.alpha_bar[t] + 0.25), torch.ones(3)
-    )
+    assert 2200 < int((half <= 200).sum()) < 2600 and int(half.max()) > 900

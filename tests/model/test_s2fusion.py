@@ -45,28 +45,3 @@ def test_sample_under_every_ablation(use_prior: bool, use_scene: bool, use_pae: 
     if use_scene:
         with pytest.raises(ValueError, match="scene_points"):
             model.sample(batch.features, None)
-
-
-def test_preconditioned_denoiser_trains_and_keeps_clean_input_at_low_noise() -> None:
-    torch.manual_seed(0)
-    cfg = tiny_config()
-    cfg = dataclasses.replace(cfg, denoiser=dataclasses.replace(cfg.denoiser, sigma_data=0.5))
-    model = S2Fusion(cfg)
-    batch = random_batch(cfg)
-    loss, logs = model.loss("denoiser", batch)
-    assert torch.isfinite(loss) and logs["simple"] > 0
-    loss.backward()
-    assert all(p.grad is not None for p in model.denoiser.parameters() if p.requires_grad)
-    with torch.no_grad():
-        cond, _ = model.condition(batch.features)
-        scene = model.encode_scene(batch.scene_points)
-        t = torch.zeros(batch.batch_size, dtype=torch.long)
-        x0, weight = model.predict_x0(batch.motion, t, cond, scene)
-        plain = dataclasses.replace(cfg, denoiser=dataclasses.replace(cfg.denoiser, sigma_data=0.0))
-        unpre = S2Fusion(plain)
-        unpre.load_state_dict(model.state_dict())
-        x0_plain, one = unpre.predict_x0(batch.motion, t, cond, scene)
-    # an untrained network: preconditioned, x̂₀ is its (almost clean) input; plain, it is noise
-    assert float((x0 - batch.motion).abs().mean()) < 0.03
-    assert float((x0_plain - batch.motion).abs().mean()) > 0.1
-    assert float(weight.min()) > 1.0 and float(one) == 1.0

@@ -70,11 +70,7 @@ def _scene() -> Scene:
 
 
 def _config(name: str, remove_yaw: bool) -> S2FusionConfig:
-    cfg = get_config(name)
-    # Recorded with the unpreconditioned denoiser (realtime got σ_data later: a model change,
-    # not a sampler one); the preconditioned path is tested in test_diffusion and test_s2fusion.
-    plain = dataclasses.replace(cfg.denoiser, sigma_data=0.0)
-    return dataclasses.replace(cfg, remove_yaw=remove_yaw, denoiser=plain)
+    return dataclasses.replace(get_config(name), remove_yaw=remove_yaw)
 
 
 def run_case(name: str) -> dict[str, np.ndarray]:
@@ -109,7 +105,7 @@ def test_sampler_output_equals_the_recorded_one(name: str, golden: dict[str, np.
 @pytest.mark.parametrize("cfg_name", ["tiny", "realtime"])
 def test_networks_computing_the_tail_only_give_the_full_outputs(cfg_name: str) -> None:
     torch.manual_seed(0)
-    model = S2Fusion(_config(cfg_name, False)).eval()
+    model = S2Fusion(get_config(cfg_name)).eval()
     n = model.cfg.window
     cond_dim = model.denoiser.frame_in.in_features - 132
     x, cond = torch.randn(2, n, 132), torch.randn(2, n, cond_dim)
