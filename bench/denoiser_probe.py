@@ -1,0 +1,131 @@
+"""Does the denoiser use its noisy input? Window-level probes on validation windows.
+
+For N validation windows (whole 120-frame windows of the checkpoint's own validation clips, no
+augmentation, the synthesized evaluation scene), the FK joint error (MPJPE, mm; over the window
+and on its last frame, the one streaming publishes) of:
+
+- the prior alone: a sample (z ~ N(0, I)) and its mean (z = 0);
+- the denoiser after one step from the prior's sample noised to t (Algorithm 1 with K = 1);
+- the denoiser from the ground truth noised to t, and from pure Gaussian input at the same t:
+  a denoiser that uses x_t does much better on the first; one that ignores x_t does the same;
+- the baseline regressor, when given.
+
+    .venv/bin/python bench/denoiser_probe.py --checkpoint checkpoints/s2fusion.pt \
+        --baseline checkpoints/baseline.pt \
+        --data ../shared/data/mocap/bandai-namco-1 ../shared/data/mocap/bandai-namco-2
+
+Prints one JSON object. Runs in about a minute on one CPU thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from model.baseline import Baseline
+from model.checkpoint import load_checkpoint
+from model.dataset import WindowDataset, build_cache
+from model.s2fusion import S2Fusion, _fk_positions
+
+
+def _errors(model: S2Fusion, motion: Tensor, target: Tensor) -> dict[str, float]:
+    e = (_fk_positions(motion, model.offsets) - target).norm(dim=-1) * 1000.0
+    last = e[:, -1].mean()
+    return {"window_mm": round(float(e.mean()), 1), "last_frame_mm": round(float(last), 1)}
+
+
+def probe(
+    model: S2Fusion,
+    data: WindowDataset,
+    baseline: Baseline | None,
+    windows: int,
+    ts: Sequence[int],
+    seed: int,
+) -> dict[str, object]:
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(data.val.clip), min(windows, len(data.val.clip)), replace=False)
+    batch = data.batch(data.val.clip[pick], data.val.start[pick], rng, scene=True, augment=False)
+    g = torch.Generator().manual_seed(seed)
+    out: dict[str, object] = {"windows": len(pick)}
+    with torch.inference_mode():
+        target = _fk_positions(batch.motion, model.offsets)
+        cond, _ = model.condition(batch.features)
+        scene = model.encode_scene(batch.scene_points)
+        prior = model.prior.sample(cond, g)
+        z0 = torch.zeros(len(pick), model.prior.latent_dim)
+        out["prior_sample"] = _errors(model, prior, target)
+        out["prior_mean"] = _errors(model, model.prior.decode(z0, cond), target)
+        rows = {}
+        for t in ts:
+            tt = torch.full((len(pick),), t, dtype=torch.long)
+
+            def denoised(x0: Tensor, tt: Tensor = tt) -> dict[str, float]:
+                noise = torch.randn(x0.shape, generator=g)
+                x_t = model.diffusion.q_sample(x0, tt, noise)
+                return _errors(model, model.denoiser(x_t, tt, cond, scene), target)
+
+            rows[str(t)] = {
+                "from_prior": denoised(prior),
+                "from_ground_truth": denoised(batch.motion),
+                "from_gaussian": _errors(
+                    model,
+                    model.denoiser(torch.randn(prior.shape, generator=g), tt, cond, scene),
+                    target,
+                ),
+            }
+        out["denoiser_one_step_at_t"] = rows
+        if baseline is not None:
+            out["baseline"] = _errors(model, baseline.sample(batch.features, None), target)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--checkpoint", type=Path, default=Path("checkpoints/s2fusion.pt"))
+    p.add_argument("--baseline", type=Path, help="baseline checkpoint to compare")
+    p.add_argument("--data", nargs="+", required=True, help="the training corpus (for its split)")
+    p.add_argument("--cache", type=Path, default=Path("/tmp/s2cache"), help="motion cache folder")
+    p.add_argument("--val-fraction", type=float, default=0.1, help="as the checkpoint was trained")
+    p.add_argument("--seed", type=int, default=0, help="split seed, as the checkpoint was trained")
+    p.add_argument("--windows", type=int, default=128, help="validation windows probed")
+    p.add_argument("--t", default="1,10,25,50,100,200,400", help="timesteps probed")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    model, meta = load_checkpoint(args.checkpoint)
+    if not isinstance(model, S2Fusion):
+        p.error(f"{args.checkpoint} is not an S²Fusion checkpoint")
+    base = None
+    if args.baseline is not None:
+        base, _ = load_checkpoint(args.baseline)
+        if not isinstance(base, Baseline):
+            p.error(f"{args.baseline} is not a baseline checkpoint")
+    cache = build_cache(args.data, args.cache)
+    data = WindowDataset(
+        cache, model.cfg, val_fraction=args.val_fraction, seed=args.seed, stride=10
+    )
+    trained = meta.get("data", {}).get("val_clips")
+    ours = data.describe()["val_clips"]
+    if trained is not None and sorted(trained) != sorted(ours):  # type: ignore[arg-type]
+        p.error("this split is not the checkpoint's validation split: check --val-fraction/--seed")
+    ts = [int(t) for t in args.t.split(",")]
+    result = {
+        "bench": "denoiser_probe",
+        "checkpoint": str(args.checkpoint),
+        "steps": meta.get("meta", {}).get("steps"),
+        "baseline": str(args.baseline) if args.baseline else None,
+        **probe(model, data, base, args.windows, ts, 1),
+    }
+    json.dump(result, sys.stdout, indent=1)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

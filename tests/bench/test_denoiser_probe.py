@@ -1,0 +1,58 @@
+"""bench/denoiser_probe.py on a tiny model: its rows, and that it tells a denoiser that uses x_t
+(a copying one) from one that ignores it (an untrained network fed the same condition)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+from torch import Tensor, nn
+
+from bench.denoiser_probe import probe
+from model.baseline import Baseline
+from model.config import get_config
+from model.dataset import WindowDataset, build_cache
+from model.s2fusion import S2Fusion
+from tests.model.model_helpers import one_thread  # noqa: F401
+
+CMU = Path(__file__).resolve().parents[2] / "assets" / "cmu"
+
+
+class _Copy(nn.Module):
+    """x̂₀ = x_t / √ᾱ_t: the input, unscaled (a denoiser that trusts x_t completely)."""
+
+    def __init__(self, alpha_bar: Tensor) -> None:
+        super().__init__()
+        self.alpha_bar = alpha_bar
+
+    def forward(self, x_t: Tensor, t: Tensor, *_: object, **__: object) -> Tensor:
+        return x_t / self.alpha_bar[t].sqrt()[:, None, None]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> WindowDataset:
+    d = tmp_path_factory.mktemp("mocap")
+    shutil.copy(CMU / "02.asf", d / "02.asf")
+    for i in (1, 2, 3):
+        shutil.copy(CMU / "02_01.amc.gz", d / f"02_0{i}.amc.gz")
+    cache = build_cache([d], tmp_path_factory.mktemp("cache"), log=lambda m: None)
+    return WindowDataset(cache, get_config("tiny"), val_fraction=0.34, seed=0, stride=4)
+
+
+def test_probe_separates_a_copying_denoiser_from_one_that_ignores_x_t(
+    data: WindowDataset,
+) -> None:
+    torch.manual_seed(0)
+    model = S2Fusion(get_config("tiny")).eval()
+    kw = {"windows": 6, "ts": [1, 40], "seed": 0}
+    plain = probe(model, data, Baseline(get_config("tiny")).eval(), **kw)  # type: ignore[arg-type]
+    assert set(plain) >= {"windows", "prior_sample", "prior_mean", "baseline"}
+    assert set(plain["denoiser_one_step_at_t"]) == {"1", "40"}  # type: ignore[arg-type]
+    model.denoiser = _Copy(model.diffusion.alpha_bar)  # type: ignore[assignment]
+    copy = probe(model, data, None, **kw)  # type: ignore[arg-type]
+    low = copy["denoiser_one_step_at_t"]["1"]  # type: ignore[index]
+    # copying the nearly clean ground truth is nearly exact; copying noise is not
+    assert low["from_ground_truth"]["window_mm"] < 0.2 * low["from_gaussian"]["window_mm"]
+    assert "baseline" not in copy
