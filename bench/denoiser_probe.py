@@ -8,6 +8,7 @@ and on its last frame, the one streaming publishes) of:
 - the denoiser after one step from the prior's sample noised to t (Algorithm 1 with K = 1);
 - the denoiser from the ground truth noised to t, and from pure Gaussian input at the same t:
   a denoiser that uses x_t does much better on the first; one that ignores x_t does the same;
+- the whole sampler at the checkpoint's own settings (guidance off);
 - the baseline regressor, when given.
 
     .venv/bin/python bench/denoiser_probe.py --checkpoint checkpoints/s2fusion.pt \
@@ -81,6 +82,21 @@ def probe(
                 ),
             }
         out["denoiser_one_step_at_t"] = rows
+        d = model.cfg.diffusion
+        out["sampler"] = {
+            "settings": {
+                "t_start": d.t_start,
+                "steps": d.steps,
+                "noise_init": d.noise_init,
+                "fusion_sigma": d.fusion_sigma,
+                "guidance": False,
+            },
+            **_errors(
+                model,
+                model.sample(batch.features, batch.scene_points, generator=g, guidance=False),
+                target,
+            ),
+        }
         if baseline is not None:
             out["baseline"] = _errors(model, baseline.sample(batch.features, None), target)
     return out

@@ -67,7 +67,14 @@ class DiffusionConfig:
     timesteps: int = 1000  # T for training
     schedule: Literal["cosine", "linear"] = "cosine"
     steps: int = 10  # K respaced sampling steps
-    t_start: int = 400  # jump-start: prior sample noised to this t (< timesteps)
+    t_start: int = 400  # jump-start: the prior's sample taken as x at this t (< timesteps)
+    # True: the prior's sample is first noised to t_start (SDEdit-style); False: x_{t_start} is
+    # the sample itself, as Algorithm 1 writes it (x_T := x̃).
+    noise_init: bool = True
+    # > 0: x̂₀ = c·x̃ + (1 − c)·G, the denoiser's estimate G fused with the observation
+    # x̃ = x_t/√ᾱ_t (noise σ_t) by c = s²/(s² + σ_t²), s this typical error of G (rot6d units);
+    # it keeps the prior's information when the denoiser itself ignores x_t. 0: x̂₀ = G.
+    fusion_sigma: float = 0.0
 
 
 @dataclass
@@ -147,6 +154,8 @@ class S2FusionConfig:
             raise ValueError(f"diffusion.t_start must be in (0, {d.timesteps}), got {d.t_start}")
         if not 1 <= d.steps <= d.t_start:
             raise ValueError(f"diffusion.steps must be in [1, t_start={d.t_start}], got {d.steps}")
+        if d.fusion_sigma < 0:
+            raise ValueError(f"diffusion.fusion_sigma must be >= 0, got {d.fusion_sigma}")
         for part in ("prior", "denoiser", "baseline"):
             sub = getattr(self, part)
             if sub.d_model % sub.n_heads:
@@ -256,12 +265,23 @@ def realtime() -> S2FusionConfig:
         pae=PaeConfig(channels=6, hidden=32, kernel=25),
         denoiser=DenoiserConfig(d_model=128, n_layers=4, n_heads=4, ff_dim=512),
         scene=SceneConfig(out_dim=128, n_points=1024),
-        diffusion=DiffusionConfig(steps=2, t_start=200),
+        # One step from the prior's own sample (x_40 := x̃, not noised again), fused with the
+        # denoiser's estimate: trained on two CPU cores, the denoiser ignores x_t, and noising
+        # the prior's sample first only destroyed its information (bench/denoiser_probe.py).
+        # σ_40 ≈ 0.075 is the prior's rms rot6d error on validation windows, 0.09 the denoiser's.
+        diffusion=DiffusionConfig(steps=1, t_start=40, noise_init=False, fusion_sigma=0.09),
         # 4 layers: 0.82 M parameters, close to the denoiser's 0.88 M (a fair comparison).
         baseline=BaselineConfig(d_model=128, n_layers=4, n_heads=4, ff_dim=512),
-        # What the shipped checkpoint got on this machine's CPU (docs/training.md): ~3 h 40 min
-        # of one thread; the denoiser run was cut at 600 steps to leave time for evaluation.
-        train=TrainConfig(steps_pae=1000, steps_prior=1500, steps_denoiser=600, steps_baseline=700),
+        # What the shipped checkpoint got on this machine's CPU (docs/training.md): the
+        # denoiser's last 500 steps drew half of their timesteps from [0, 100].
+        train=TrainConfig(
+            steps_pae=1000,
+            steps_prior=1500,
+            steps_denoiser=1100,
+            steps_baseline=1100,
+            t_focus=0.5,
+            t_focus_max=100,
+        ),
     )
 
 

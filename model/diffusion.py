@@ -72,6 +72,14 @@ class Diffusion:
         a, s = self._coef(t, x0)
         return a * x0 + s * noise
 
+    def fuse(self, x_t: Tensor, t: Tensor, g: Tensor, s: float) -> Tensor:
+        """c·x̃ + (1 − c)·g with x̃ = x_t/√ᾱ_t = x₀ + σ_t ε, σ_t² = (1 − ᾱ_t)/ᾱ_t and
+        c = s²/(s² + σ_t²): the Gaussian fusion of x̃ with an estimate g that errs by s."""
+        a, _ = self._coef(t, x_t)
+        var = (1.0 - a.square()) / a.square()
+        c = s**2 / (s**2 + var)
+        return c * (x_t / a) + (1.0 - c) * g
+
     def sample_t(
         self,
         batch: int,
@@ -99,8 +107,10 @@ class Diffusion:
         known: Tensor | None = None,
         known_mask: Tensor | None = None,
         generator: Generators = None,
+        noise_init: bool = True,
     ) -> Tensor:
-        """Algorithm 1 from x_init (B, N, D); known (B, N, D) with known_mask (B, N) bool."""
+        """Algorithm 1 from x_init (B, N, D); known (B, N, D) with known_mask (B, N) bool;
+        noise_init=False takes x_init itself as x at t_start (else it is noised there first)."""
         k = self.cfg.steps if steps is None else steps
         t0 = self.cfg.t_start if t_start is None else t_start
         if not (0 < t0 < self.timesteps and 1 <= k <= t0):
@@ -114,7 +124,9 @@ class Diffusion:
             return randn(tuple(x_init.shape), generator, x_init.dtype).to(x_init)
 
         plan = respaced_steps(t0, k)
-        x = self.q_sample(x_init, torch.full((b,), plan[0], device=x_init.device), noise())
+        x = x_init
+        if noise_init:
+            x = self.q_sample(x_init, torch.full((b,), plan[0], device=x_init.device), noise())
         x0 = x_init
         for i, tau in enumerate(plan):
             t = torch.full((b,), tau, device=x_init.device)

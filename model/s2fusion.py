@@ -182,8 +182,11 @@ class S2Fusion(nn.Module):
                 x_init = features.new_zeros(*features.shape[:2], MOTION_DIM)
                 t_start = cfg.diffusion.timesteps - 1
 
+        fusion = cfg.diffusion.fusion_sigma
+
         def predict(x_t: Tensor, t: Tensor) -> Tensor:
-            return self.denoiser(x_t, t, cond, scene_feature, start=start)
+            g = self.denoiser(x_t, t, cond, scene_feature, start=start)
+            return self.diffusion.fuse(x_t, t, g, fusion) if fusion > 0 else g
 
         return self.diffusion.sample(
             predict,
@@ -195,6 +198,7 @@ class S2Fusion(nn.Module):
             known=known,
             known_mask=known_mask,
             generator=generator,
+            noise_init=cfg.diffusion.noise_init or not cfg.use_prior,
         )
 
     def _guidance(

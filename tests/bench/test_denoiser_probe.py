@@ -48,7 +48,7 @@ def test_probe_separates_a_copying_denoiser_from_one_that_ignores_x_t(
     model = S2Fusion(get_config("tiny")).eval()
     kw = {"windows": 6, "ts": [1, 40], "seed": 0}
     plain = probe(model, data, Baseline(get_config("tiny")).eval(), **kw)  # type: ignore[arg-type]
-    assert set(plain) >= {"windows", "prior_sample", "prior_mean", "baseline"}
+    assert set(plain) >= {"windows", "prior_sample", "prior_mean", "baseline", "sampler"}
     assert set(plain["denoiser_one_step_at_t"]) == {"1", "40"}  # type: ignore[arg-type]
     model.denoiser = _Copy(model.diffusion.alpha_bar)  # type: ignore[assignment]
     copy = probe(model, data, None, **kw)  # type: ignore[arg-type]

@@ -141,3 +141,31 @@ def test_focused_timesteps_fall_in_the_jump_start_range() -> None:
     half = d.sample_t(4000, g, 0.5, 200)
     # half focused plus a fifth of the uniform rest: 0.5 + 0.5 * 201/1000 ≈ 0.60 of 4000
     assert 2200 < int((half <= 200).sum()) < 2600 and int(half.max()) > 900
+
+
+def test_without_noise_init_the_first_step_sees_x_init_itself() -> None:
+    d = Diffusion(DiffusionConfig(steps=1, t_start=40))
+    x_init = torch.randn(2, 8, 6)
+    seen: list[torch.Tensor] = []
+
+    def predict(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        seen.append(x_t)
+        return x_t
+
+    g = torch.Generator().manual_seed(0)
+    d.sample(predict, x_init, generator=g, noise_init=False)
+    d.sample(predict, x_init, generator=g)  # the default: noised to t_start first
+    assert torch.equal(seen[0], x_init) and not torch.allclose(seen[1], x_init, atol=1e-2)
+
+
+def test_fusion_trusts_the_observation_at_low_noise_and_the_estimate_at_high() -> None:
+    d = Diffusion(DiffusionConfig())
+    x_t, g = torch.randn(3, 4, 6), torch.randn(3, 4, 6)
+    t = torch.tensor([0, 40, 999])
+    out = d.fuse(x_t, t, g, 0.09)
+    ab = d.alpha_bar[t]
+    x_tilde = x_t / ab.sqrt()[:, None, None]
+    var = (1 - ab) / ab
+    c = (0.0081 / (0.0081 + var))[:, None, None]
+    torch.testing.assert_close(out, c * x_tilde + (1 - c) * g, atol=1e-4, rtol=1e-4)
+    assert float(c[0]) > 0.99 and 0.4 < float(c[1]) < 0.8 and float(c[2]) < 1e-3

@@ -45,3 +45,30 @@ def test_sample_under_every_ablation(use_prior: bool, use_scene: bool, use_pae: 
     if use_scene:
         with pytest.raises(ValueError, match="scene_points"):
             model.sample(batch.features, None)
+
+
+def test_sampling_with_fusion_and_no_init_noise_keeps_a_prior_the_denoiser_ignores() -> None:
+    """A denoiser that ignores x_t (a constant) still returns a blend that leans on the prior's
+    sample when it is not noised first and the fusion is on; without them, only the constant."""
+    torch.manual_seed(0)
+    cfg = tiny_config()
+    model = S2Fusion(cfg).eval()
+    model.cfg.diffusion.t_start = 4  # of the tiny config's 100: little noise
+    batch = random_batch(cfg, b=2)
+    model.denoiser.forward = lambda x_t, *a, **k: torch.zeros_like(x_t)  # type: ignore[method-assign]
+    gen = torch.Generator
+
+    def run(noise_init: bool, fusion: float) -> torch.Tensor:
+        model.cfg.diffusion.noise_init, model.cfg.diffusion.fusion_sigma = noise_init, fusion
+        return model.sample(
+            batch.features, batch.scene_points, generator=gen().manual_seed(1), steps=1
+        )
+
+    with torch.no_grad():
+        cond, _ = model.condition(batch.features)
+        prior = model.prior.sample(cond, gen().manual_seed(1))
+    plain, fused = run(True, 0.0), run(False, 0.09)
+    assert not plain.any()  # x̂₀ = G = 0
+    c = model.diffusion.fuse(prior, torch.full((2,), 4), torch.zeros_like(prior), 0.09)
+    torch.testing.assert_close(fused, c)
+    assert float(fused.abs().mean()) > 0.1 * float(prior.abs().mean())

@@ -70,7 +70,13 @@ def _scene() -> Scene:
 
 
 def _config(name: str, remove_yaw: bool) -> S2FusionConfig:
-    return dataclasses.replace(get_config(name), remove_yaw=remove_yaw)
+    cfg = get_config(name)
+    if name == "realtime":  # recorded before realtime's sampling changed (a model change)
+        recorded = dataclasses.replace(
+            cfg.diffusion, steps=2, t_start=200, noise_init=True, fusion_sigma=0.0
+        )
+        cfg = dataclasses.replace(cfg, diffusion=recorded)
+    return dataclasses.replace(cfg, remove_yaw=remove_yaw)
 
 
 def run_case(name: str) -> dict[str, np.ndarray]:
@@ -105,7 +111,7 @@ def test_sampler_output_equals_the_recorded_one(name: str, golden: dict[str, np.
 @pytest.mark.parametrize("cfg_name", ["tiny", "realtime"])
 def test_networks_computing_the_tail_only_give_the_full_outputs(cfg_name: str) -> None:
     torch.manual_seed(0)
-    model = S2Fusion(get_config(cfg_name)).eval()
+    model = S2Fusion(_config(cfg_name, False)).eval()
     n = model.cfg.window
     cond_dim = model.denoiser.frame_in.in_features - 132
     x, cond = torch.randn(2, n, 132), torch.randn(2, n, cond_dim)
