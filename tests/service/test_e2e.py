@@ -77,13 +77,15 @@ def test_streamed_body_matches_the_recordings_ground_truth(
     tmp_path: Path, walk_recording: Path
 ) -> None:
     """MPJPE of the streamed body against the mocap it was recorded from, bounded by 1.5 × the
-    shipped model card's validation MPJPE (random weights fail it)."""
+    shipped model card's figure for that clip (CMU 02_01, cross-domain), or else its Bandai
+    validation MPJPE. A sanity bound on the whole path (frames, units, placement): on this
+    near-rest walk random weights stay under it too (checkpoints/README.md, failure modes)."""
     ckpt = shipped_checkpoint(CHECKPOINTS)
     if ckpt is None:
         pytest.skip(
             "no checkpoint shipped in checkpoints/ yet: the MPJPE bound needs its model card"
         )
-    bound_mm = 1.5 * _validation_mpjpe_mm(ckpt)
+    bound_mm = 1.5 * _reference_mpjpe_mm(ckpt)
     from service_recording import ground_truth_joints
     from service_server import start_server
 
@@ -104,8 +106,9 @@ def test_streamed_body_matches_the_recordings_ground_truth(
     assert 1000 * err.mean() < bound_mm
 
 
-def _validation_mpjpe_mm(ckpt: Path) -> float:
-    """From the model card beside the checkpoint (NAME.json), else the checkpoint's metadata."""
+def _reference_mpjpe_mm(ckpt: Path) -> float:
+    """From the model card beside the checkpoint (NAME.json): the replayed clip's own figure
+    (`e2e_reference`), else the validation figure; without a card, the checkpoint's metadata."""
     card = ckpt.with_suffix(".json")
     if card.is_file():
         data = json.loads(card.read_text())
@@ -113,10 +116,12 @@ def _validation_mpjpe_mm(ckpt: Path) -> float:
         from model.checkpoint import load_checkpoint
 
         data = load_checkpoint(ckpt)[1].get("meta", {})
-    try:
-        return float(data["validation"]["mpjpe_mm"])
-    except (KeyError, TypeError, ValueError):
-        pytest.fail(f"{ckpt}: no validation.mpjpe_mm in its model card or metadata")
+    for key in ("e2e_reference", "validation"):
+        try:
+            return float(data[key]["mpjpe_mm"])
+        except (KeyError, TypeError, ValueError):
+            continue
+    pytest.fail(f"{ckpt}: no e2e_reference or validation mpjpe_mm in its model card or metadata")
 
 
 def test_bad_session_requests(server: Server) -> None:
