@@ -1,4 +1,9 @@
-"""Test recordings: the bundled CMU walk as a 90 Hz tracker recording with its ground truth.
+"""Test recordings: a mocap clip (the bundled CMU walk by default) as a 90 Hz tracker recording
+with its ground truth.
+
+The clip is played forward then back (a walk there and a backward walk home), so a looped
+replay continues smoothly: looping a short clip itself teleports the trackers back at every
+loop, and every 4 s model window after the first loop would hold that jump.
 
 Made here with the project's own readers and recorder (what `s2stream data to-recording` does),
 so the service tests do not depend on a shipped file.
@@ -24,12 +29,23 @@ DEVICE_T0_US = 5_000_000
 
 
 def make_walk_recording(path: Path, rate_hz: float = 90.0) -> Path:
-    clip = retarget(read_mocap(ASSETS / "cmu" / "02_01.amc.gz", asf=ASSETS / "cmu" / "02.asf"))
+    """The bundled CMU walk (02_01)."""
+    return make_recording(path, ASSETS / "cmu" / "02_01.amc.gz", ASSETS / "cmu" / "02.asf", rate_hz)
+
+
+def make_recording(path: Path, mocap: Path, asf: Path | None = None, rate_hz: float = 90.0) -> Path:
+    """A mocap file (BVH, or AMC with its ASF) as a tracker recording with its ground truth."""
+    clip = retarget(read_mocap(mocap, asf=asf))
     pos, quat = clip.tracker_poses()
     g_rot, joints = clip.fk()
-    n = clip.num_frames
+    there_and_back = np.r_[0 : clip.num_frames, clip.num_frames - 2 : 0 : -1]
+    pos, quat, joints = pos[there_and_back], quat[there_and_back], joints[there_and_back]
+    root, local_quat = clip.root_translation[there_and_back], clip.local_quat[there_and_back]
+    n = len(there_and_back)
     duration_s = (n - 1) / clip.fps
-    meta = sc.SessionMeta(software_version="test", source_url="mocap:cmu/02_01", calibration=None)
+    meta = sc.SessionMeta(
+        software_version="test", source_url=f"mocap:{mocap.name}", calibration=None
+    )
     with Recorder(path, meta, skeleton_offsets=load_body("neutral").offsets) as rec:
         for k in range(int(duration_s * rate_hz) + 1):
             t = k / rate_hz
@@ -56,8 +72,8 @@ def make_walk_recording(path: Path, rate_hz: float = 90.0) -> Path:
                     seq=i,
                     t_capture_ns=T0_NS + int(i / clip.fps * 1e9),
                     t_publish_ns=T0_NS + int(i / clip.fps * 1e9),
-                    root_translation=clip.root_translation[i],
-                    rotations=clip.local_quat[i],
+                    root_translation=root[i],
+                    rotations=local_quat[i],
                     joints=joints[i],
                 )
             )

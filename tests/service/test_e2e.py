@@ -73,42 +73,57 @@ def test_stream_to_json_and_binary_clients(server: Server, walk_recording: Path)
     server.rest().delete_session(sid)
 
 
+# A validation clip of the shipped model (never trained on) with arm motion the trackers carry:
+# a body at rest, which is what random weights give, is far from it.
+E2E_CLIP = "mocap/bandai-namco-2/bvh/dataset-2_raise-up-both-hands_normal_017.bvh.gz"
+
+
 def test_streamed_body_matches_the_recordings_ground_truth(
-    tmp_path: Path, walk_recording: Path
+    tmp_path: Path, shared_data: Path
 ) -> None:
-    """MPJPE of the streamed body against the mocap it was recorded from, bounded by 1.5 × the
-    shipped model card's figure for that clip (CMU 02_01, cross-domain), or else its Bandai
-    validation MPJPE. A sanity bound on the whole path (frames, units, placement): on this
-    near-rest walk random weights stay under it too (checkpoints/README.md, failure modes)."""
+    """MPJPE of the streamed body against the mocap it was recorded from (a Bandai validation
+    clip), below 1.5 × the shipped model card's validation MPJPE; a server with random weights
+    is run on the same replay and must stay above that bound."""
     ckpt = shipped_checkpoint(CHECKPOINTS)
     if ckpt is None:
         pytest.skip(
             "no checkpoint shipped in checkpoints/ yet: the MPJPE bound needs its model card"
         )
-    bound_mm = 1.5 * _reference_mpjpe_mm(ckpt)
+    bound_mm = 1.5 * _validation_mpjpe_mm(ckpt)
+    from service_recording import make_recording
+
+    recording = make_recording(tmp_path / "clip.mcap", shared_data / E2E_CLIP)
+    trained = _streamed_mpjpe_mm(tmp_path / "trained", recording, "--checkpoint", str(ckpt))
+    # --untrained falls back to random weights only where no checkpoint is shipped
+    untrained = _streamed_mpjpe_mm(tmp_path / "untrained", recording, "--untrained", empty=True)
+    print(f"streamed MPJPE {trained:.1f} mm, random weights {untrained:.1f}, bound {bound_mm:.1f}")
+    assert trained < bound_mm < untrained
+
+
+def _streamed_mpjpe_mm(tmp: Path, recording: Path, *server_args: str, empty: bool = False) -> float:
     from service_recording import ground_truth_joints
     from service_server import start_server
 
-    srv = start_server(tmp_path, "--checkpoint", str(ckpt))
+    (tmp / "no-checkpoints").mkdir(parents=True)
+    env = {"S2STREAM_CHECKPOINT_DIR": str(tmp / "no-checkpoints")} if empty else None
+    srv = start_server(tmp, *server_args, env=env)
     try:
-        body = {"source": f"replay+hid:{walk_recording}?loop=1", "scene": "floor"}
+        body = {"source": f"replay+hid:{recording}?loop=1", "scene": "floor"}
         sid = srv.rest().create_session(body)["id"]
         _, frames = asyncio.run(_collect(srv.rest().ws_url(sid), 90, positions=True))
     finally:
         srv.stop()
-    gt = ground_truth_joints(walk_recording)
+    gt = ground_truth_joints(recording)
     pred = np.stack([f.joints for f in frames])
     # Time alignment: the root is placed by the tracked head, so each streamed frame belongs to
     # the ground-truth frame whose head is nearest (the replay loops; its clock is live).
     head = JOINT_NAMES.index("head")
     nearest = np.linalg.norm(gt[None, :, head] - pred[:, None, head], axis=-1).argmin(axis=1)
-    err = np.linalg.norm(gt[nearest] - pred, axis=-1).mean(axis=-1)
-    assert 1000 * err.mean() < bound_mm
+    return float(1000 * np.linalg.norm(gt[nearest] - pred, axis=-1).mean())
 
 
-def _reference_mpjpe_mm(ckpt: Path) -> float:
-    """From the model card beside the checkpoint (NAME.json): the replayed clip's own figure
-    (`e2e_reference`), else the validation figure; without a card, the checkpoint's metadata."""
+def _validation_mpjpe_mm(ckpt: Path) -> float:
+    """From the model card beside the checkpoint (NAME.json), else the checkpoint's metadata."""
     card = ckpt.with_suffix(".json")
     if card.is_file():
         data = json.loads(card.read_text())
@@ -116,12 +131,10 @@ def _reference_mpjpe_mm(ckpt: Path) -> float:
         from model.checkpoint import load_checkpoint
 
         data = load_checkpoint(ckpt)[1].get("meta", {})
-    for key in ("e2e_reference", "validation"):
-        try:
-            return float(data[key]["mpjpe_mm"])
-        except (KeyError, TypeError, ValueError):
-            continue
-    pytest.fail(f"{ckpt}: no e2e_reference or validation mpjpe_mm in its model card or metadata")
+    try:
+        return float(data["validation"]["mpjpe_mm"])
+    except (KeyError, TypeError, ValueError):
+        pytest.fail(f"{ckpt}: no validation.mpjpe_mm in its model card or metadata")
 
 
 def test_bad_session_requests(server: Server) -> None:
