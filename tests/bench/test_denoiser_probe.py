@@ -3,9 +3,6 @@
 
 from __future__ import annotations
 
-import shutil
-from pathlib import Path
-
 import pytest
 import torch
 from torch import Tensor, nn
@@ -15,9 +12,7 @@ from model.baseline import Baseline
 from model.config import get_config
 from model.dataset import WindowDataset, build_cache
 from model.s2fusion import S2Fusion
-from tests.model.model_helpers import one_thread  # noqa: F401
-
-CMU = Path(__file__).resolve().parents[2] / "assets" / "cmu"
+from tests.model.model_helpers import one_thread, three_walk_clips  # noqa: F401
 
 
 class _Copy(nn.Module):
@@ -33,10 +28,7 @@ class _Copy(nn.Module):
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> WindowDataset:
-    d = tmp_path_factory.mktemp("mocap")
-    shutil.copy(CMU / "02.asf", d / "02.asf")
-    for i in (1, 2, 3):
-        shutil.copy(CMU / "02_01.amc.gz", d / f"02_0{i}.amc.gz")
+    d = three_walk_clips(tmp_path_factory.mktemp("mocap"))
     cache = build_cache([d], tmp_path_factory.mktemp("cache"), log=lambda m: None)
     return WindowDataset(cache, get_config("tiny"), val_fraction=0.34, seed=0, stride=4)
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +25,17 @@ def one_thread() -> Iterator[None]:
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+CMU = Path(__file__).resolve().parents[2] / "assets" / "cmu"
+
+
+def three_walk_clips(d: Path) -> Path:
+    """`d` holding three copies of the bundled walk (three 'clips') and its skeleton."""
+    shutil.copy(CMU / "02.asf", d / "02.asf")
+    for i in (1, 2, 3):
+        shutil.copy(CMU / "02_01.amc.gz", d / f"02_0{i}.amc.gz")
+    return d
 
 
 def tiny_config(**switches: bool) -> S2FusionConfig:

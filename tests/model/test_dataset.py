@@ -23,18 +23,14 @@ from model.rotations import rot6d_to_matrix
 from model.scene_synthesis import contact_height
 from model.signals import heading_yaw
 from model.skeleton import NUM_JOINTS, forward_kinematics, load_body
+from tests.model.model_helpers import three_walk_clips
 
 CMU = Path(__file__).resolve().parents[2] / "assets" / "cmu"
 
 
 @pytest.fixture(scope="module")
 def mocap_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Three copies of the bundled walk (three 'clips') plus its skeleton."""
-    d = tmp_path_factory.mktemp("mocap")
-    shutil.copy(CMU / "02.asf", d / "02.asf")
-    for i in (1, 2, 3):
-        shutil.copy(CMU / "02_01.amc.gz", d / f"02_0{i}.amc.gz")
-    return d
+    return three_walk_clips(tmp_path_factory.mktemp("mocap"))
 
 
 @pytest.fixture(scope="module")
