@@ -9,6 +9,8 @@ from model.config import get_config
 from model.scene_encoder import (
     SceneEncoder,
     SetAbstraction,
+    _fps_numpy,
+    _fps_torch,
     ball_query,
     farthest_point_sample,
     gather,
@@ -71,3 +73,11 @@ def test_custom_levels_and_bad_input() -> None:
         enc(torch.randn(40, 3))
     with pytest.raises(ValueError, match="at least one"):
         SceneEncoder(out_dim=5, n_points=40, levels=[])
+
+
+def test_numpy_farthest_point_sampling_picks_the_torch_loops_indices() -> None:
+    for seed in range(20):
+        g = torch.Generator().manual_seed(seed)
+        xyz = torch.rand(1 + seed % 3, 256, 3, generator=g) * torch.tensor([2.0, 2.2, 2.0])
+        want = _fps_torch(xyz, 32)
+        assert torch.equal(torch.from_numpy(_fps_numpy(xyz.numpy(), 32)), want)
