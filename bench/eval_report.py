@@ -43,6 +43,7 @@ from model.evaluate import (
 from model.scene import Scene
 
 SETS = ("bandai", "cmu")
+ABLATION_OVERRIDES = {"prior.temperature": 0.0}
 # (metric key, column title with unit) of the report's main tables.
 COLUMNS = (
     ("mpjre_deg", "MPJRE (°)"),
@@ -95,18 +96,25 @@ def variants(args: argparse.Namespace) -> list[Variant]:
         out.append(
             Variant(name, "s2fusion.pt", "streaming", InferenceSettings(n, overrides={key: False}))
         )
+    # The ablation files predate prior.temperature: they sample as the shipped model does.
+    short = InferenceSettings(n, overrides=dict(ABLATION_OVERRIDES))
     for name in ("full-200", "no-scene-200", "no-pae-200"):
-        out.append(Variant(name, f"ablations/{name}.pt", "streaming", ablate))
+        out.append(Variant(name, f"ablations/{name}.pt", "streaming", short))
+    # The shift check with the floor read from the scene (the default) and without it (the
+    # learned scene feature alone).
+    no_anchor = InferenceSettings(n, overrides={"scene.floor_anchor": False})
     shift_sets = tuple(args.shift_sets)
-    for base, ckpt in (
-        (f"full@stride{n}", "s2fusion.pt"),
-        ("full-200", None),
-        ("no-scene-200", None),
+    out.append(Variant(f"full@stride{n}-no-anchor", "s2fusion.pt", "streaming", no_anchor,
+                       0.0, shift_sets))  # fmt: skip
+    for base, path, settings in (
+        (f"full@stride{n}", "s2fusion.pt", ablate),
+        (f"full@stride{n}-no-anchor", "s2fusion.pt", no_anchor),
+        ("full-200", "ablations/full-200.pt", short),
+        ("no-scene-200", "ablations/no-scene-200.pt", short),
     ):
-        path = ckpt or f"ablations/{base}.pt"
         for word, off in (("up", SHIFT), ("down", -SHIFT)):
             name = f"{base}_{word}{SHIFT:g}m"
-            out.append(Variant(name, path, "streaming", ablate, off, shift_sets))
+            out.append(Variant(name, path, "streaming", settings, off, shift_sets))
     return out
 
 
@@ -305,7 +313,7 @@ def load_runs(out: Path) -> dict[str, dict[str, dict[str, Any]]]:
 def shift_rows(runs: dict[str, dict[str, dict[str, Any]]], n: int) -> list[dict[str, Any]]:
     rows = []
     for set_name, by_variant in runs.items():
-        for base in (f"full@stride{n}", "full-200", "no-scene-200"):
+        for base in (f"full@stride{n}", f"full@stride{n}-no-anchor", "full-200", "no-scene-200"):
             ref = by_variant.get(base)
             for suffix, off in (("", 0.0), (f"_up{SHIFT:g}m", SHIFT), (f"_down{SHIFT:g}m", -SHIFT)):
                 run = by_variant.get(base + suffix)
@@ -335,7 +343,8 @@ def worst_clips(run: dict[str, Any], k: int = 5) -> list[dict[str, Any]]:
 
 
 SETTING_KEYS = ("mode", "stride", "steps", "guidance", "guidance.penetration", "guidance.phase",
-                "use_prior", "world_offset_m", "seed")  # fmt: skip
+                "use_prior", "scene.floor_anchor", "prior.temperature", "world_offset_m",
+                "seed")  # fmt: skip
 NOTE = (
     "Metrics: per-clip values averaged weighted by frame count; MPJRE is the geodesic angle; "
     "the scene of each clip is its ground plane plus seeded furniture clear of the motion."

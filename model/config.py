@@ -29,6 +29,9 @@ class PriorConfig:
     dropout: float = 0.1
     activation: Literal["gelu", "relu"] = "gelu"
     latent_dim: int = 256
+    # Inference: z ~ N(0, τ² I). 1 samples the prior as trained; 0 decodes the mean latent, the
+    # prior's single most likely motion for the signal (lower error, no sampling spread).
+    temperature: float = 1.0
 
 
 @dataclass
@@ -60,6 +63,10 @@ class SceneConfig:
     below: float = 2.0  # down to 2 m below the head, so the floor is inside
     above: float = 0.2
     cache_region: float = 0.25  # re-encode once the head leaves a cell of this size (m)
+    # Measure the window's heights from the scene's floor (Scene.floor_height), not world y = 0:
+    # the tracking world and the scene may sit at any height, together. Models without the
+    # scene (use_scene false) always use world y = 0.
+    floor_anchor: bool = True
 
 
 @dataclass
@@ -156,6 +163,8 @@ class S2FusionConfig:
             raise ValueError(f"diffusion.steps must be in [1, t_start={d.t_start}], got {d.steps}")
         if d.fusion_sigma < 0:
             raise ValueError(f"diffusion.fusion_sigma must be >= 0, got {d.fusion_sigma}")
+        if self.prior.temperature < 0:
+            raise ValueError(f"prior.temperature must be >= 0, got {self.prior.temperature}")
         for part in ("prior", "denoiser", "baseline"):
             sub = getattr(self, part)
             if sub.d_model % sub.n_heads:
@@ -261,7 +270,11 @@ def realtime() -> S2FusionConfig:
     return S2FusionConfig(
         name="realtime",
         stride=10,
-        prior=PriorConfig(d_model=128, enc_layers=3, dec_layers=3, ff_dim=512, latent_dim=128),
+        # τ = 0: the mean latent. On the shipped model τ barely moves MPJPE (72.8 → 72.6 mm on
+        # ten validation clips) but a fresh z per window made the stream jitter (7.3 → 2.1).
+        prior=PriorConfig(
+            d_model=128, enc_layers=3, dec_layers=3, ff_dim=512, latent_dim=128, temperature=0.0
+        ),
         pae=PaeConfig(channels=6, hidden=32, kernel=25),
         denoiser=DenoiserConfig(d_model=128, n_layers=4, n_heads=4, ff_dim=512),
         scene=SceneConfig(out_dim=128, n_points=1024),

@@ -30,7 +30,15 @@ from model.sampler import (
 from model.scene import Scene
 
 # `--set KEY=VALUE`: the config fields an evaluation may override (inference-only switches).
-OVERRIDE_KEYS = ("use_prior", "guidance.penetration", "guidance.phase", "diffusion.steps", "stride")
+OVERRIDE_KEYS = (
+    "use_prior",
+    "guidance.penetration",
+    "guidance.phase",
+    "diffusion.steps",
+    "stride",
+    "scene.floor_anchor",
+    "prior.temperature",
+)
 _BOOL_WORDS = {"true": True, "on": True, "1": True, "false": False, "off": False, "0": False}
 
 
@@ -41,15 +49,15 @@ class InferenceSettings:
     stride: int | None = None
     steps: int | None = None
     guidance: bool = True
-    overrides: dict[str, bool | int] = field(default_factory=dict)
+    overrides: dict[str, bool | int | float] = field(default_factory=dict)
 
 
 DEFAULT_SETTINGS = InferenceSettings()
 
 
-def parse_overrides(items: Sequence[str]) -> dict[str, bool | int]:
+def parse_overrides(items: Sequence[str]) -> dict[str, bool | int | float]:
     """`["use_prior=false", "stride=30"]` → typed values; unknown keys or bad values: ValueError."""
-    out: dict[str, bool | int] = {}
+    out: dict[str, bool | int | float] = {}
     for item in items:
         key, sep, raw = item.partition("=")
         key, raw = key.strip(), raw.strip()
@@ -57,7 +65,12 @@ def parse_overrides(items: Sequence[str]) -> dict[str, bool | int]:
             raise ValueError(
                 f"--set {item!r}: expected KEY=VALUE with KEY one of {', '.join(OVERRIDE_KEYS)}"
             )
-        if key in ("diffusion.steps", "stride"):
+        if key == "prior.temperature":
+            try:
+                out[key] = float(raw)
+            except ValueError:
+                raise ValueError(f"--set {item!r}: {key} needs a number") from None
+        elif key in ("diffusion.steps", "stride"):
             try:
                 out[key] = int(raw)
             except ValueError:
@@ -86,6 +99,12 @@ def apply(model: WindowModel, settings: InferenceSettings) -> dict[str, object]:
         diffusion=dataclasses.replace(
             cfg.diffusion, steps=int(o.get("diffusion.steps", cfg.diffusion.steps))
         ),
+        prior=dataclasses.replace(
+            cfg.prior, temperature=float(o.get("prior.temperature", cfg.prior.temperature))
+        ),
+        scene=dataclasses.replace(
+            cfg.scene, floor_anchor=bool(o.get("scene.floor_anchor", cfg.scene.floor_anchor))
+        ),
     )  # dataclasses.replace runs __post_init__: a bad value fails here, naming the field
     model.cfg = new
     diffusion = getattr(model, "diffusion", None)
@@ -104,6 +123,8 @@ def resolved(cfg: S2FusionConfig, settings: InferenceSettings) -> dict[str, obje
         "use_prior": cfg.use_prior,
         "guidance.penetration": cfg.guidance.penetration and settings.guidance,
         "guidance.phase": cfg.guidance.phase and settings.guidance,
+        "scene.floor_anchor": cfg.scene.floor_anchor and cfg.use_scene,
+        "prior.temperature": cfg.prior.temperature,
         "overrides": dict(settings.overrides),
     }
 

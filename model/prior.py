@@ -56,9 +56,12 @@ class MotionPrior(nn.Module):
         tokens = tokens + frame_positions(n, tokens.shape[-1], tokens.device)
         return zero_head(self.out(encode_tail(self.decoder, tokens, start)), start)
 
-    def sample(self, cond: Tensor, generator: Generators = None, start: int = 0) -> Tensor:
-        """Inference: z ~ N(0, I) (one generator, or one per row), decoded under the condition."""
-        z = randn((cond.shape[0], self.latent_dim), generator).to(cond)
+    def sample(
+        self, cond: Tensor, generator: Generators = None, start: int = 0, temperature: float = 1.0
+    ) -> Tensor:
+        """Inference: z ~ N(0, τ² I) (one generator, or one per row), decoded under the condition.
+        The noise is drawn whatever τ, so the generators advance alike."""
+        z = randn((cond.shape[0], self.latent_dim), generator).to(cond) * temperature
         return self.decode(z, cond, start)
 
     def forward(

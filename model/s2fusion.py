@@ -176,7 +176,7 @@ class S2Fusion(nn.Module):
             if scene_feature is None:
                 scene_feature = self.encode_scene(scene_points)
             if cfg.use_prior:
-                x_init = self.prior.sample(cond, generator, start)
+                x_init = self.prior.sample(cond, generator, start, cfg.prior.temperature)
                 t_start = cfg.diffusion.t_start
             else:  # ablation: plain diffusion from Gaussian noise at the last step
                 x_init = features.new_zeros(*features.shape[:2], MOTION_DIM)

@@ -171,6 +171,8 @@ class StreamingSampler:
         self.generator = torch.Generator().manual_seed(seed)
         self._crop_rng = np.random.default_rng(seed)
         self._offsets = model.offsets.detach().cpu().float()
+        anchored = scene is not None and model.uses_scene and cfg.scene.floor_anchor
+        self._floor = float(scene.floor_height) if anchored and scene is not None else 0.0
         # Fixed-size windows, shifted by one row per frame: the model's input with no per-window
         # stacking. Before the window fills, the rows before the first frame repeat it (the
         # cold-start padding).
@@ -253,7 +255,7 @@ class StreamingSampler:
         with torch.no_grad():
             rot = quat_to_matrix(torch.from_numpy(quat))
             rot_n, pos_n, frame = normalize_window(
-                rot, torch.from_numpy(pos), remove_yaw=self.model.cfg.remove_yaw
+                rot, torch.from_numpy(pos), remove_yaw=self.model.cfg.remove_yaw, floor=self._floor
             )
             features = tracker_features(rot_n, pos_n, self.model.cfg.fps)[None].float()
         points, feature = self._scene_for(pos, frame)

@@ -13,8 +13,9 @@ predecessor: its rotation velocity is the identity and its linear velocity is ze
 rest), so a window's first frame is still a valid input.
 
 Window normalisation (`normalize_window`) makes the model translation-invariant on the floor: the
-head's horizontal (x, z) position at the window's first frame becomes the origin; heights stay
-absolute (the floor is read from the scene). Optionally the head's first-frame heading (yaw about
+head's horizontal (x, z) position at the window's first frame becomes the origin; heights are
+measured from a given floor height (the scene's floor, `SceneConfig.floor_anchor`; world y = 0
+without a scene). Optionally the head's first-frame heading (yaw about
 +Y) is removed too. `denormalize_*` map model outputs back to world.
 """
 
@@ -111,7 +112,7 @@ def trackers_from_fk(global_rot: Tensor, joints: Tensor) -> tuple[Tensor, Tensor
 class WindowFrame:
     """Where a window's model frame sits in the world.
 
-    origin: (..., 3), the head's first-frame position with y = 0.
+    origin: (..., 3), the head's first-frame position with y = the floor height (0 by default).
     yaw: (...) radians of the head's first-frame heading about +Y, or None when yaw was kept.
     World from model: p_world = R_y(yaw) p_model + origin; R_world = R_y(yaw) R_model.
     """
@@ -142,13 +143,19 @@ def heading_yaw(rot: Tensor) -> Tensor:
 
 
 def normalize_window(
-    rot: Tensor, pos: Tensor, *, remove_yaw: bool = False, head_index: int = 0
+    rot: Tensor,
+    pos: Tensor,
+    *,
+    remove_yaw: bool = False,
+    head_index: int = 0,
+    floor: float = 0.0,
 ) -> tuple[Tensor, Tensor, WindowFrame]:
     """Tracker poses (..., T, K, 3, 3), (..., T, K, 3) in world → in the window's model frame.
 
     The head is tracker `head_index` (0 in `TRACKER_JOINTS` order). Positions lose the head's
-    first-frame (x, z); with `remove_yaw`, positions and rotations also turn by −yaw about the
-    vertical through that origin, so the head faces +Z at the window's first frame.
+    first-frame (x, z) and the floor height (world y); with `remove_yaw`, positions and rotations
+    also turn by −yaw about the vertical through that origin, so the head faces +Z at the
+    window's first frame.
     """
     if pos.dim() < 3 or rot.shape[:-2] != pos.shape[:-1]:
         raise ValueError(
@@ -156,7 +163,8 @@ def normalize_window(
             f"got {tuple(rot.shape)} and {tuple(pos.shape)}"
         )
     head0 = pos[..., 0, head_index, :]
-    origin = torch.stack([head0[..., 0], torch.zeros_like(head0[..., 1]), head0[..., 2]], dim=-1)
+    height = torch.full_like(head0[..., 1], float(floor))
+    origin = torch.stack([head0[..., 0], height, head0[..., 2]], dim=-1)
     pos_n = pos - origin[..., None, None, :]
     if not remove_yaw:
         return rot, pos_n, WindowFrame(origin=origin, yaw=None)

@@ -11,7 +11,10 @@ import argparse
 from pathlib import Path
 
 # The keys of model.eval_batch.OVERRIDE_KEYS (kept literal: the CLI imports no torch to start).
-SET_KEYS = "use_prior, guidance.penetration, guidance.phase, diffusion.steps, stride"
+SET_KEYS = (
+    "use_prior, guidance.penetration, guidance.phase, diffusion.steps, stride, "
+    "scene.floor_anchor, prior.temperature"
+)
 
 # The shipped checkpoint (used when --checkpoint is not given).
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "s2fusion.pt"

@@ -103,6 +103,11 @@ def test_quick_report_end_to_end_and_resume(
     assert len(row["per_joint_mpjpe_mm"]) == 22
     shifts = {(r["model"], r["offset_m"]) for r in report["scene_shift"]}
     assert ("no-scene-200", -0.3) in shifts and ("full@stride8", 0.3) in shifts
+    assert ("full@stride8-no-anchor", 0.3) in shifts
+    bandai = report["sets"]["bandai"]
+    assert bandai["full@stride8"]["settings"]["scene.floor_anchor"] is True
+    assert bandai["full@stride8-no-anchor_up0.3m"]["settings"]["scene.floor_anchor"] is False
+    assert bandai["full-200"]["settings"]["prior.temperature"] == 0.0
     worst = report["worst_clips"]["bandai"]
     assert worst[0]["clip"] == "02_01.amc.gz" and worst[0]["label"] == "bow / active"
     assert report["worst_clips"]["cmu"][0]["label"] == "cmu"

@@ -57,6 +57,10 @@ def test_validation() -> None:
         data["train"][key] = bad
         with pytest.raises(ValueError, match=f"train.{key}"):
             S2FusionConfig.from_dict(data)
+    data = paper().to_dict()
+    data["prior"]["temperature"] = -0.5
+    with pytest.raises(ValueError, match=r"prior\.temperature"):
+        S2FusionConfig.from_dict(data)
 
 
 def _batch(b: int = 2, n: int = 5) -> Batch:

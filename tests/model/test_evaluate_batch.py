@@ -109,10 +109,19 @@ def test_baseline_batched_equals_unbatched(clips: list[GroundTruth]) -> None:
 def test_overrides_reach_the_model() -> None:
     model = S2Fusion(tiny())
     over = parse_overrides(
-        ["use_prior=false", "guidance.phase=off", "diffusion.steps=2", "stride=8"]
+        [
+            "use_prior=false",
+            "guidance.phase=off",
+            "diffusion.steps=2",
+            "stride=8",
+            "scene.floor_anchor=off",
+            "prior.temperature=0.5",
+        ]
     )
     used = apply(model, InferenceSettings(overrides=over))
     assert model.cfg.use_prior is False and model.cfg.guidance.phase is False
+    assert model.cfg.scene.floor_anchor is False and model.cfg.prior.temperature == 0.5
+    assert used["scene.floor_anchor"] is False and used["prior.temperature"] == 0.5
     assert model.cfg.guidance.penetration is True  # untouched
     assert model.cfg.stride == 8 and model.cfg.diffusion.steps == 2
     assert model.diffusion.cfg.steps == 2  # the Diffusion's own copy follows
@@ -143,6 +152,7 @@ def test_overrides_change_the_output(clips: list[GroundTruth]) -> None:
         ("use_prior", "KEY=VALUE"),
         ("stride=abc", "needs an integer"),
         ("use_prior=maybe", "true/false"),
+        ("prior.temperature=warm", "needs a number"),
     ],
 )
 def test_bad_overrides_are_refused(item: str, message: str) -> None:
@@ -156,6 +166,7 @@ def test_out_of_range_override_names_the_field() -> None:
         apply(model, InferenceSettings(overrides={"stride": 99}))
     assert set(OVERRIDE_KEYS) == {
         "use_prior", "guidance.penetration", "guidance.phase", "diffusion.steps", "stride",
+        "scene.floor_anchor", "prior.temperature",
     }  # fmt: skip
     assert dataclasses.is_dataclass(model.cfg)
     assert ", ".join(OVERRIDE_KEYS) == cli_evaluate.SET_KEYS  # the CLI's help lists them all

@@ -58,3 +58,12 @@ def test_training_lowers_the_prior_loss() -> None:
     assert float(loss.detach()) < 0.8 * float(first.detach())
     # Only the prior's weights were asked for: the PAE is frozen while the prior trains.
     assert all(p.grad is None for p in model.pae.parameters())
+
+
+def test_zero_temperature_decodes_the_mean_latent_whatever_the_seed() -> None:
+    prior = MotionPrior(tiny().prior, COND).eval()
+    cond = torch.randn(2, 16, COND)
+    a = prior.sample(cond, torch.Generator().manual_seed(4), temperature=0.0)
+    b = prior.sample(cond, torch.Generator().manual_seed(5), temperature=0.0)
+    assert torch.equal(a, b)
+    torch.testing.assert_close(a, prior.decode(torch.zeros(2, prior.latent_dim), cond))

@@ -307,3 +307,48 @@ def test_add_refuses_to_overwrite_unpublished_frames(trained: S2Fusion) -> None:
     assert len(sampler.flush()) == trained.cfg.window  # a whole ring published at once
     sampler.add(pos[-1], quat[-1])
     assert sampler.pending == 1
+
+
+# --- heights from the scene's floor ----------------------------------------------------------
+
+
+def _lifted_scene(scene: Scene, dy: float) -> Scene:
+    points = scene.points + np.array([0.0, dy, 0.0], np.float32)
+    return Scene(points=points, floor_height=scene.floor_height + dy)
+
+
+def _anchored(model: S2Fusion, anchor: bool) -> S2Fusion:
+    cfg = model.cfg
+    out = S2Fusion(
+        dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, floor_anchor=anchor))
+    )
+    out.load_state_dict(model.state_dict())
+    return out.eval()
+
+
+@pytest.mark.parametrize("anchor", [True, False])
+def test_a_world_lifted_with_its_floor_gives_the_same_pose_only_when_anchored(
+    full_model: S2Fusion, anchor: bool
+) -> None:
+    model = _anchored(full_model, anchor)
+    pos, quat = _walking(24)
+    lift = np.array([0.0, 0.3, 0.0], np.float32)
+    base = run_offline(model, pos, quat, _floor_scene(), seed=0)
+    up = run_offline(model, pos + lift, quat, _lifted_scene(_floor_scene(), 0.3), seed=0)
+    assert np.allclose(up.rot6d, base.rot6d, atol=1e-4) == anchor
+    if anchor:  # the same pose, placed by the lifted head
+        np.testing.assert_allclose(up.root - base.root, np.tile(lift, (24, 1)), atol=1e-4)
+
+
+def test_window_heights_are_from_the_scene_floor_only_for_a_scene_model() -> None:
+    torch.manual_seed(0)
+    scene = _lifted_scene(_floor_scene(), 0.25)
+    pos, quat = _static(1)
+    origins = {}
+    for use_scene in (True, False):
+        sampler = StreamingSampler(S2Fusion(tiny_config(use_scene=use_scene)), scene, seed=0)
+        sampler.add(pos[0], quat[0])
+        request = sampler.prepare()
+        assert request is not None
+        origins[use_scene] = float(request.frame.origin[1])
+    assert origins == {True: pytest.approx(0.25), False: 0.0}

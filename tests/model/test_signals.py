@@ -139,6 +139,16 @@ def test_normalize_window_moves_head_to_origin() -> None:
     torch.testing.assert_close(rot_n, rots)
 
 
+def test_normalize_window_measures_heights_from_the_floor() -> None:
+    rots = _random_rotations((4, 3), seed=5)
+    pos = torch.randn(4, 3, 3, dtype=torch.float64)
+    _, base, _ = normalize_window(rots, pos)
+    _, lifted, frame = normalize_window(rots, pos + torch.tensor([0.0, 0.3, 0.0]), floor=0.3)
+    assert float(frame.origin[1]) == pytest.approx(0.3)
+    torch.testing.assert_close(lifted, base)
+    torch.testing.assert_close(denormalize_positions(lifted, frame)[..., 1], pos[..., 1] + 0.3)
+
+
 def test_remove_yaw_faces_head_forward() -> None:
     # Head turned 90° to its left (+Z towards +X) and pitched down 30°: the yaw is π/2.
     head = yaw_matrix(torch.tensor(math.pi / 2, dtype=torch.float64)) @ _rot_x(math.radians(30))
