@@ -138,6 +138,8 @@ class S2FusionConfig:
     use_prior: bool = True  # jump-start from the prior; else from Gaussian noise at t_start
     use_scene: bool = True
     use_pae: bool = True
+    # Published poses: each arm bent and swung so its wrist lands on its tracker (model.arm_ik).
+    align_hands: bool = True
     prior: PriorConfig = field(default_factory=PriorConfig)
     pae: PaeConfig = field(default_factory=PaeConfig)
     denoiser: DenoiserConfig = field(default_factory=DenoiserConfig)

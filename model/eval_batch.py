@@ -38,6 +38,7 @@ OVERRIDE_KEYS = (
     "stride",
     "scene.floor_anchor",
     "prior.temperature",
+    "align_hands",
 )
 _BOOL_WORDS = {"true": True, "on": True, "1": True, "false": False, "off": False, "0": False}
 
@@ -90,6 +91,7 @@ def apply(model: WindowModel, settings: InferenceSettings) -> dict[str, object]:
     new = dataclasses.replace(
         cfg,
         use_prior=bool(o.get("use_prior", cfg.use_prior)),
+        align_hands=bool(o.get("align_hands", cfg.align_hands)),
         stride=int(o.get("stride", cfg.stride)),
         guidance=dataclasses.replace(
             cfg.guidance,
@@ -125,6 +127,7 @@ def resolved(cfg: S2FusionConfig, settings: InferenceSettings) -> dict[str, obje
         "guidance.phase": cfg.guidance.phase and settings.guidance,
         "scene.floor_anchor": cfg.scene.floor_anchor and cfg.use_scene,
         "prior.temperature": cfg.prior.temperature,
+        "align_hands": cfg.align_hands,
         "overrides": dict(settings.overrides),
     }
 

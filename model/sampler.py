@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from model.arm_ik import align_arms
 from model.config import MOTION_DIM, S2FusionConfig
 from model.diffusion import Generators
 from model.rotations import matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
@@ -110,8 +111,9 @@ class WindowRequest:
 
     features (1, N, 54), points (1, P, 3) in the window frame, scene_feature (the cached encoder
     output), known (1, N, 132) with known_mask (1, N): the published frames to keep (all false at
-    cold start; both None without inpainting). head_world (n_new, 3) and times: the frames the
-    window publishes; first_index: the index of the first of them.
+    cold start; both None without inpainting). head_world (n_new, 3), wrists_world (n_new, 2, 3)
+    and wrists_quat (n_new, 2, 4), times: the frames the window publishes (their trackers);
+    first_index: the index of the first of them.
     """
 
     sampler: StreamingSampler
@@ -124,6 +126,8 @@ class WindowRequest:
     known_mask: Tensor | None
     frame: WindowFrame
     head_world: np.ndarray
+    wrists_world: np.ndarray
+    wrists_quat: np.ndarray
     times: tuple[int | None, ...]
     first_index: int
 
@@ -271,6 +275,8 @@ class StreamingSampler:
             known_mask=known_mask,
             frame=frame,
             head_world=pos[self.window - n_new :, 0].copy(),
+            wrists_world=pos[self.window - n_new :, 1:].copy(),
+            wrists_quat=quat[self.window - n_new :, 1:].copy(),
             times=tuple(self._times)[-n_new:],
             first_index=self.frames_out,
         )
@@ -310,9 +316,13 @@ class StreamingSampler:
             local = rot6d_to_matrix(motion.reshape(-1, NUM_JOINTS, 6))
             root_world = denormalize_rotations(local[:, 0], request.frame)
             local = torch.cat([root_world[:, None], local[:, 1:]], dim=1)
-            _, joints = forward_kinematics(local, torch.zeros(n, 3), self._offsets)
+            g_rot, joints = forward_kinematics(local, torch.zeros(n, 3), self._offsets)
             root = torch.from_numpy(request.head_world).float() - joints[:, HEAD]
             joints = joints + root[:, None]
+            if self.model.cfg.align_hands:
+                wrist_rot = quat_to_matrix(torch.from_numpy(request.wrists_quat).float())
+                wrist_pos = torch.from_numpy(request.wrists_world).float()
+                local, joints = align_arms(local, g_rot, joints, wrist_pos, wrist_rot)
             rot6d = matrix_to_rot6d(local).reshape(n, MOTION_DIM)
         _shift_in(self._published, rot6d.numpy())
         self._n_published = min(self.window, self._n_published + n)

@@ -13,7 +13,7 @@ from pathlib import Path
 # The keys of model.eval_batch.OVERRIDE_KEYS (kept literal: the CLI imports no torch to start).
 SET_KEYS = (
     "use_prior, guidance.penetration, guidance.phase, diffusion.steps, stride, "
-    "scene.floor_anchor, prior.temperature"
+    "scene.floor_anchor, prior.temperature, align_hands"
 )
 
 # The shipped checkpoint (used when --checkpoint is not given).

@@ -352,3 +352,17 @@ def test_window_heights_are_from_the_scene_floor_only_for_a_scene_model() -> Non
         assert request is not None
         origins[use_scene] = float(request.frame.origin[1])
     assert origins == {True: pytest.approx(0.25), False: 0.0}
+
+
+@pytest.mark.parametrize("align", [True, False])
+def test_published_wrists_are_on_their_trackers_when_aligned(
+    trained: S2Fusion, align: bool
+) -> None:
+    model = S2Fusion(dataclasses.replace(trained.cfg, align_hands=align))
+    model.load_state_dict(trained.state_dict())
+    pos, quat = _walking(12)
+    pos[:, 1:, 1] = 1.25  # hands well within reach (at 1.0 m a bent spine puts them out of it)
+    out = run_offline(model.eval(), pos, quat, seed=0)
+    error = np.linalg.norm(out.joints[:, [20, 21]] - pos[:, 1:], axis=-1)
+    assert (error.max() < 1e-4) == align
+    np.testing.assert_allclose(out.joints[:, HEAD], pos[:, 0], atol=1e-5)  # the head stays

@@ -75,8 +75,10 @@ def _config(name: str, remove_yaw: bool) -> S2FusionConfig:
         recorded = dataclasses.replace(
             cfg.diffusion, steps=2, t_start=200, noise_init=True, fusion_sigma=0.0
         )
-        cfg = dataclasses.replace(cfg, diffusion=recorded)
-    return dataclasses.replace(cfg, remove_yaw=remove_yaw)
+        prior = dataclasses.replace(cfg.prior, temperature=1.0)
+        cfg = dataclasses.replace(cfg, diffusion=recorded, prior=prior)
+    # Recorded before the hand alignment (a change of the published pose, tested on its own).
+    return dataclasses.replace(cfg, remove_yaw=remove_yaw, align_hands=False)
 
 
 def run_case(name: str) -> dict[str, np.ndarray]:
