@@ -92,10 +92,15 @@ def variants(args: argparse.Namespace) -> list[Variant]:
         ("no-prior", "use_prior"),
         ("no-penetration-guidance", "guidance.penetration"),
         ("no-phase-guidance", "guidance.phase"),
+        ("no-hand-alignment", "align_hands"),
     ):
         out.append(
             Variant(name, "s2fusion.pt", "streaming", InferenceSettings(n, overrides={key: False}))
         )
+    # The hand alignment acts on any model's published pose: the baseline with and without it.
+    out.append(Variant(f"baseline@stride{n}", "baseline.pt", "streaming", ablate))
+    out.append(Variant("baseline-no-hand-alignment", "baseline.pt", "streaming",
+                       InferenceSettings(n, overrides={"align_hands": False})))  # fmt: skip
     # The ablation files predate prior.temperature: they sample as the shipped model does.
     short = InferenceSettings(n, overrides=dict(ABLATION_OVERRIDES))
     for name in ("full-200", "no-scene-200", "no-pae-200"):
@@ -343,8 +348,8 @@ def worst_clips(run: dict[str, Any], k: int = 5) -> list[dict[str, Any]]:
 
 
 SETTING_KEYS = ("mode", "stride", "steps", "guidance", "guidance.penetration", "guidance.phase",
-                "use_prior", "scene.floor_anchor", "prior.temperature", "world_offset_m",
-                "seed")  # fmt: skip
+                "use_prior", "scene.floor_anchor", "prior.temperature", "align_hands",
+                "world_offset_m", "seed")  # fmt: skip
 NOTE = (
     "Metrics: per-clip values averaged weighted by frame count; MPJRE is the geodesic angle; "
     "the scene of each clip is its ground plane plus seeded furniture clear of the motion."

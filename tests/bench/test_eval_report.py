@@ -108,6 +108,9 @@ def test_quick_report_end_to_end_and_resume(
     assert bandai["full@stride8"]["settings"]["scene.floor_anchor"] is True
     assert bandai["full@stride8-no-anchor_up0.3m"]["settings"]["scene.floor_anchor"] is False
     assert bandai["full-200"]["settings"]["prior.temperature"] == 0.0
+    assert bandai["no-hand-alignment"]["settings"]["align_hands"] is False
+    assert bandai["baseline-no-hand-alignment"]["settings"]["align_hands"] is False
+    assert bandai["baseline@stride8"]["settings"]["align_hands"] is True
     worst = report["worst_clips"]["bandai"]
     assert worst[0]["clip"] == "02_01.amc.gz" and worst[0]["label"] == "bow / active"
     assert report["worst_clips"]["cmu"][0]["label"] == "cmu"

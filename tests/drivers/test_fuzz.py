@@ -85,8 +85,12 @@ def test_a_flipped_bit_loses_only_its_own_frame(payloads: list, data: st.DataObj
     bit = data.draw(st.integers(0, 8 * len(frames[k]) - 1))
     hit = bytearray(frames[k])
     hit[bit // 8] ^= 1 << (bit % 8)
-    out = FrameDeframer().feed(b"".join([*frames[:k], bytes(hit), *frames[k + 1 :]]))
-    assert [unpack_pose(b) for b in _good(out)] == payloads[:k] + payloads[k + 1 :]
+    # One more good frame after them: a flipped closing delimiter of the last frame leaves that
+    # frame open (it may still be arriving) until the next frame's delimiter ends it.
+    closing = encode_frame(pack_pose(payloads[0]))
+    out = FrameDeframer().feed(b"".join([*frames[:k], bytes(hit), *frames[k + 1 :], closing]))
+    good = [unpack_pose(b) for b in _good(out)]
+    assert good == payloads[:k] + payloads[k + 1 :] + payloads[:1]
     faults = [i.kind for i in out if isinstance(i, ProtocolError)]
     assert faults and set(faults) <= WIRE_KINDS
 
