@@ -16,10 +16,8 @@ Collars, spine and legs are untouched. Runs on the world-frame pose, for any win
 
 from __future__ import annotations
 
-import torch
-from torch import Tensor
+import numpy as np
 
-from model.rotations import axis_angle_to_matrix, normalize, rotation_between
 from model.skeleton import PARENTS
 
 # (shoulder, elbow, wrist) joint indices; the shoulder's parent (the collar) stays put.
@@ -27,46 +25,78 @@ ARMS = ((16, 18, 20), (17, 19, 21))
 # Below this sine of the elbow angle the arm is straight and its bend plane undefined: no bend.
 _STRAIGHT = 1e-6
 _REACH_MARGIN = 1e-4  # metres kept off full extension, where the bend angle loses precision
+_EPS = 1e-12
 
 
 def align_arms(
-    local: Tensor, global_rot: Tensor, joints: Tensor, wrist_pos: Tensor, wrist_rot: Tensor
-) -> tuple[Tensor, Tensor]:
+    local: np.ndarray,
+    global_rot: np.ndarray,
+    joints: np.ndarray,
+    wrist_pos: np.ndarray,
+    wrist_rot: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Local rotations (n, 22, 3, 3) and joints (n, 22, 3) with the arms aligned.
 
     local: parent-relative rotations (joint 0 global), global_rot and joints their world-frame FK;
-    wrist_pos (n, 2, 3) and wrist_rot (n, 2, 3, 3): the left and right wrist trackers.
+    wrist_pos (n, 2, 3) and wrist_rot (n, 2, 3, 3): the left and right wrist trackers. Numpy:
+    a frame's few 3-vectors cost microseconds here, against milliseconds of torch op overhead.
     """
-    local, glob, joints = local.clone(), global_rot.clone(), joints.clone()
+    local, glob, joints = local.copy(), global_rot.copy(), joints.copy()
     for k, (s, e, w) in enumerate(ARMS):
         target = wrist_pos[:, k]
         shoulder, elbow, wrist = joints[:, s], joints[:, e], joints[:, w]
         bend = _bend(shoulder, elbow, wrist, target)
-        bent_wrist = elbow + (bend @ (wrist - elbow)[..., None])[..., 0]
-        swing = rotation_between(bent_wrist - shoulder, target - shoulder)
+        bent_wrist = elbow + _apply(bend, wrist - elbow)
+        swing = _rotation_between(bent_wrist - shoulder, target - shoulder)
         glob[:, s] = swing @ glob[:, s]
         glob[:, e] = swing @ bend @ glob[:, e]
         glob[:, w] = wrist_rot[:, k]
-        joints[:, e] = shoulder + (swing @ (elbow - shoulder)[..., None])[..., 0]
-        joints[:, w] = shoulder + (swing @ (bent_wrist - shoulder)[..., None])[..., 0]
+        joints[:, e] = shoulder + _apply(swing, elbow - shoulder)
+        joints[:, w] = shoulder + _apply(swing, bent_wrist - shoulder)
         for j in (s, e, w):
-            local[:, j] = glob[:, PARENTS[j]].transpose(-1, -2) @ glob[:, j]
+            local[:, j] = np.swapaxes(glob[:, PARENTS[j]], -1, -2) @ glob[:, j]
     return local, joints
 
 
-def _bend(shoulder: Tensor, elbow: Tensor, wrist: Tensor, target: Tensor) -> Tensor:
+def _apply(rot: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return (rot @ v[..., None])[..., 0]
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    return np.sqrt((v * v).sum(-1))
+
+
+def _bend(
+    shoulder: np.ndarray, elbow: np.ndarray, wrist: np.ndarray, target: np.ndarray
+) -> np.ndarray:
     """Rotation (n, 3, 3) about the elbow that makes the shoulder–wrist distance the target's."""
     upper, lower = shoulder - elbow, wrist - elbow
-    a, b = upper.norm(dim=-1), lower.norm(dim=-1)
-    reach = (target - shoulder).norm(dim=-1)
-    reach = torch.minimum(
-        torch.maximum(reach, (a - b).abs() + _REACH_MARGIN), a + b - _REACH_MARGIN
-    )
+    a, b = _norm(upper), _norm(lower)
+    reach = np.clip(_norm(target - shoulder), np.abs(a - b) + _REACH_MARGIN, a + b - _REACH_MARGIN)
     cos_now = (upper * lower).sum(-1) / (a * b)
-    cos_goal = (a.square() + b.square() - reach.square()) / (2.0 * a * b)
-    angle = torch.acos(cos_goal.clamp(-1.0, 1.0)) - torch.acos(cos_now.clamp(-1.0, 1.0))
-    normal = torch.linalg.cross(upper, lower, dim=-1)
-    straight = normal.norm(dim=-1) < _STRAIGHT * a * b
-    # Turning `lower` about upper × lower by +δ opens the elbow angle by δ.
-    angle = torch.where(straight, torch.zeros_like(angle), angle)
-    return axis_angle_to_matrix(normalize(normal) * angle[..., None])
+    cos_goal = (a * a + b * b - reach * reach) / (2.0 * a * b)
+    angle = np.arccos(np.clip(cos_goal, -1.0, 1.0)) - np.arccos(np.clip(cos_now, -1.0, 1.0))
+    normal = np.cross(upper, lower)
+    # Turning `lower` about upper × lower by +δ opens the elbow angle by δ; a straight arm: none.
+    angle = np.where(_norm(normal) < _STRAIGHT * a * b, 0.0, angle)
+    return _axis_angle(normal / np.maximum(_norm(normal), _EPS)[..., None], angle)
+
+
+def _axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotations (n, 3, 3) by `angle` (n,) about unit `axis` (n, 3)."""
+    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
+    zero = np.zeros_like(x)
+    skew = np.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(*x.shape, 3, 3)
+    sin, cos = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
+    return np.eye(3) + sin * skew + (1.0 - cos) * (skew @ skew)
+
+
+def _rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Smallest rotations (n, 3, 3) taking directions u to v; none for (anti)parallel pairs,
+    whose axis is undefined (an arm pointing exactly away from its tracker)."""
+    u = u / np.maximum(_norm(u), _EPS)[..., None]
+    v = v / np.maximum(_norm(v), _EPS)[..., None]
+    axis = np.cross(u, v)
+    sin, cos = _norm(axis), (u * v).sum(-1)
+    angle = np.where(sin < _EPS, 0.0, np.arctan2(sin, cos))
+    return _axis_angle(axis / np.maximum(sin, _EPS)[..., None], angle)

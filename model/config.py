@@ -288,12 +288,12 @@ def realtime() -> S2FusionConfig:
         # 4 layers: 0.82 M parameters, close to the denoiser's 0.88 M (a fair comparison).
         baseline=BaselineConfig(d_model=128, n_layers=4, n_heads=4, ff_dim=512),
         # What the shipped checkpoint got on this machine's CPU (docs/training.md): the
-        # denoiser's last 500 steps drew half of their timesteps from [0, 100].
+        # denoiser's steps 601–1600 drew half of their timesteps from [0, 100].
         train=TrainConfig(
             steps_pae=1000,
             steps_prior=1500,
-            steps_denoiser=1100,
-            steps_baseline=1100,
+            steps_denoiser=1600,
+            steps_baseline=1600,
             t_focus=0.5,
             t_focus_max=100,
         ),

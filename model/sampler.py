@@ -319,14 +319,16 @@ class StreamingSampler:
             g_rot, joints = forward_kinematics(local, torch.zeros(n, 3), self._offsets)
             root = torch.from_numpy(request.head_world).float() - joints[:, HEAD]
             joints = joints + root[:, None]
-            if self.model.cfg.align_hands:
-                wrist_rot = quat_to_matrix(torch.from_numpy(request.wrists_quat).float())
-                wrist_pos = torch.from_numpy(request.wrists_world).float()
-                local, joints = align_arms(local, g_rot, joints, wrist_pos, wrist_rot)
-            rot6d = matrix_to_rot6d(local).reshape(n, MOTION_DIM)
-        _shift_in(self._published, rot6d.numpy())
-        self._n_published = min(self.window, self._n_published + n)
         local_np, root_np, joints_np = local.numpy(), root.numpy(), joints.numpy()
+        if self.model.cfg.align_hands:
+            wrist_rot = quat_to_matrix(torch.from_numpy(request.wrists_quat)).numpy()
+            local_np, joints_np = align_arms(
+                local_np, g_rot.numpy(), joints_np, request.wrists_world, wrist_rot
+            )
+            local_np, joints_np = local_np.astype(np.float32), joints_np.astype(np.float32)
+        rot6d = np.concatenate([local_np[..., :, 0], local_np[..., :, 1]], axis=-1)  # 6D: c1, c2
+        _shift_in(self._published, rot6d.reshape(n, MOTION_DIM))
+        self._n_published = min(self.window, self._n_published + n)
         out: list[PoseFrame] = []
         for i in range(n):
             out.append(

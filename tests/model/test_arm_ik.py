@@ -22,6 +22,11 @@ def _fk(local: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return forward_kinematics(local, torch.zeros(len(local), 3, dtype=torch.float64), OFFSETS)
 
 
+def _align(*arrays: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    local, joints = align_arms(*(a.numpy() for a in arrays))
+    return torch.from_numpy(local), torch.from_numpy(joints)
+
+
 def _targets(local: torch.Tensor, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Wrist poses of the same body with other shoulder and elbow rotations: reachable."""
     other = local.clone()
@@ -36,7 +41,7 @@ def test_reachable_wrists_land_on_their_trackers_and_nothing_else_moves() -> Non
     local = _pose(64, seed=0)
     g_rot, joints = _fk(local)
     wrist_pos, wrist_rot = _targets(local, seed=1)
-    new_local, new_joints = align_arms(local, g_rot, joints, wrist_pos, wrist_rot)
+    new_local, new_joints = _align(local, g_rot, joints, wrist_pos, wrist_rot)
     torch.testing.assert_close(new_joints[:, WRISTS], wrist_pos, atol=1e-6, rtol=0)
     # A consistent pose: FK of the new rotations gives the returned joints.
     new_rot, fk_joints = _fk(new_local)
@@ -54,7 +59,7 @@ def test_out_of_reach_wrists_stretch_towards_the_tracker() -> None:
     shoulders = joints[:, [s for s, _, _ in ARMS]]
     far = shoulders + torch.tensor([0.0, 0.0, 2.0], dtype=torch.float64)  # 2 m ahead
     eye = torch.eye(3, dtype=torch.float64).expand(8, 2, 3, 3)
-    _, new_joints = align_arms(local, g_rot, joints, far, eye)
+    _, new_joints = _align(local, g_rot, joints, far, eye)
     reach = new_joints[:, WRISTS] - shoulders
     direction = reach / reach.norm(dim=-1, keepdim=True)
     assert torch.allclose(direction[..., 2], torch.ones(8, 2, dtype=torch.float64), atol=1e-6)
@@ -68,7 +73,7 @@ def test_a_straight_arm_stays_finite() -> None:
     local = torch.eye(3, dtype=torch.float64).expand(4, 22, 3, 3).clone()  # rest: arms straight
     g_rot, joints = _fk(local)
     wrist_pos, wrist_rot = _targets(local, seed=3)
-    new_local, new_joints = align_arms(local, g_rot, joints, wrist_pos, wrist_rot)
+    new_local, new_joints = _align(local, g_rot, joints, wrist_pos, wrist_rot)
     assert torch.isfinite(new_local).all() and torch.isfinite(new_joints).all()
     # Straight and already at full reach: the swing alone points it at the tracker.
     shoulders = joints[:, [s for s, _, _ in ARMS]]
