@@ -175,8 +175,9 @@ class StreamingSampler:
         self.generator = torch.Generator().manual_seed(seed)
         self._crop_rng = np.random.default_rng(seed)
         self._offsets = model.offsets.detach().cpu().float()
+        # Window heights from the scene's floor (scene.floor_anchor); world y = 0 without one.
         anchored = scene is not None and model.uses_scene and cfg.scene.floor_anchor
-        self._floor = float(scene.floor_height) if anchored and scene is not None else 0.0
+        self._floor = float(scene.floor_height) if scene is not None and anchored else 0.0
         # Fixed-size windows, shifted by one row per frame: the model's input with no per-window
         # stacking. Before the window fills, the rows before the first frame repeat it (the
         # cold-start padding).
