@@ -13,6 +13,7 @@ import torch
 from torch import Tensor
 
 from model.config import FEATURE_DIM, MOTION_DIM
+from model.signals import HEIGHT_COLUMNS
 from model.skeleton import NUM_JOINTS
 
 
@@ -20,7 +21,8 @@ from model.skeleton import NUM_JOINTS
 class Batch:
     """features (B,N,54) tracker signal; motion (B,N,132) target local rot6d, joint 0 global;
     joints (B,N,22,3) target positions; root (B,N,3) pelvis positions; scene_points (B,P,3) or
-    None (cropped and normalised like the trackers); mask (B,N) bool, True on valid frames."""
+    None (cropped and normalised like the trackers); mask (B,N) bool, True on valid frames;
+    world_dy (B,) or None: the vertical world offset each window was drawn with (augmentation)."""
 
     features: Tensor
     motion: Tensor
@@ -28,6 +30,7 @@ class Batch:
     root: Tensor
     scene_points: Tensor | None
     mask: Tensor
+    world_dy: Tensor | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -60,6 +63,26 @@ class Batch:
         if sp is not None and (sp.dim() != 3 or sp.shape[0] != b or sp.shape[2] != 3):
             got = tuple(sp.shape)
             raise ValueError(f"Batch.scene_points: expected shape ({b}, P, 3), got {got}")
+        dy = self.world_dy
+        if dy is not None and tuple(dy.shape) != (b,):
+            raise ValueError(f"Batch.world_dy: expected shape ({b},), got {tuple(dy.shape)}")
+
+    def without_world_offset(self, rows: Tensor) -> Batch:
+        """A copy with the vertical world offset taken back out of `rows` (B,) bool: their
+        trackers, joints and scene at the captured height, as the floor anchor gives the sampler."""
+        if self.world_dy is None:
+            return self
+        dy = torch.where(rows, self.world_dy, torch.zeros_like(self.world_dy))
+        features = self.features.clone()
+        features[..., list(HEIGHT_COLUMNS)] -= dy[:, None, None]
+        joints, root = self.joints.clone(), self.root.clone()
+        joints[..., 1] -= dy[:, None, None]
+        root[..., 1] -= dy[:, None]
+        sp = self.scene_points
+        if sp is not None:
+            sp = sp.clone()
+            sp[..., 1] -= dy[:, None]
+        return Batch(features, self.motion, joints, root, sp, self.mask, self.world_dy - dy)
 
     def to(self, device: torch.device | str) -> Batch:
         sp = self.scene_points
@@ -70,6 +93,7 @@ class Batch:
             root=self.root.to(device),
             scene_points=None if sp is None else sp.to(device),
             mask=self.mask.to(device),
+            world_dy=None if self.world_dy is None else self.world_dy.to(device),
         )
 
     @staticmethod
@@ -92,4 +116,9 @@ class Batch:
             root=torch.cat([it.root for it in items]),
             scene_points=scene,
             mask=torch.cat([it.mask for it in items]),
+            world_dy=(
+                torch.cat([it.world_dy for it in items if it.world_dy is not None])
+                if all(it.world_dy is not None for it in items)
+                else None
+            ),
         )

@@ -125,6 +125,10 @@ class TrainConfig:
     # sampler uses), the rest from [0, timesteps). 0: uniform, as in the paper.
     t_focus: float = 0.0
     t_focus_max: int = 200
+    # Denoiser windows whose input is what the sampler feeds it: the prior's sample at
+    # diffusion.t_start (noised there when noise_init), not the noised ground truth. The denoiser
+    # then learns to correct the prior's errors. 0: none, as in the paper.
+    prior_input: float = 0.0
     seed: int = 0
 
 
@@ -174,6 +178,8 @@ class S2FusionConfig:
         tr = self.train
         if not 0.0 <= tr.t_focus <= 1.0:
             raise ValueError(f"train.t_focus must be in [0, 1], got {tr.t_focus}")
+        if not 0.0 <= tr.prior_input <= 1.0:
+            raise ValueError(f"train.prior_input must be in [0, 1], got {tr.prior_input}")
         if not 0 < tr.t_focus_max < d.timesteps:
             raise ValueError(
                 f"train.t_focus_max must be in (0, {d.timesteps}), got {tr.t_focus_max}"

@@ -392,6 +392,7 @@ class WindowDataset:
             root=joints_n[:, :, 0].contiguous(),
             scene_points=scene_pts,
             mask=mask,
+            world_dy=torch.from_numpy(dy).float(),
         )
 
     def _world(

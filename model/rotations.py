@@ -192,9 +192,11 @@ def rotation_between(u: Tensor, v: Tensor) -> Tensor:
     ortho = torch.linalg.cross(u, ex, dim=-1)
     ortho2 = torch.linalg.cross(u, ey, dim=-1)
     ortho = torch.where(ortho.norm(dim=-1, keepdim=True) < 1e-6, ortho2, ortho)
-    # Only (numerically) exact antiparallel pairs: w = 1 + cos θ ≈ (π − θ)²/2, so a fixed 1e-9
-    # would send pairs up to 4.5e-5 rad from antiparallel to exactly −u.
-    anti = w < torch.finfo(w.dtype).eps
+    # Degenerate when the quaternion (u × v, 1 + u·v) nearly vanishes: its norm is about the
+    # angle from antiparallel, and below √eps rounding decides its direction (v = −u exactly can
+    # leave 1 + u·v = eps and u × v = 0). Those pairs get π about an axis orthogonal to u.
+    size = (axis.square().sum(-1, keepdim=True) + w.square()).sqrt()
+    anti = size < torch.finfo(w.dtype).eps ** 0.5
     q = torch.where(
         anti, torch.cat([normalize(ortho), torch.zeros_like(w)], -1), torch.cat([axis, w], -1)
     )

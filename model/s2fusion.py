@@ -115,10 +115,10 @@ class S2Fusion(nn.Module):
         if part == "pae":
             rec = self.pae.loss(self.normalize(batch.features))
             return rec, {"pae_rec": float(rec.detach())}
-        cond, _ = self.condition(batch.features)
         target_fk = _fk_positions(batch.motion, self.offsets)
         tc = self.cfg.train
         if part == "prior":
+            cond, _ = self.condition(batch.features)
             rec_motion, mu, logvar = self.prior(batch.motion, cond, batch.mask)
             kl = kl_divergence(mu, logvar)
             rec = masked_mean((rec_motion - batch.motion).square(), batch.mask)
@@ -132,16 +132,47 @@ class S2Fusion(nn.Module):
                 "fk": float(fk.detach()),
             }
         if part == "denoiser":
-            t = self.diffusion.sample_t(batch.batch_size, None, tc.t_focus, tc.t_focus_max)
-            t = t.to(batch.motion.device)
-            x_t = self.diffusion.q_sample(batch.motion, t, torch.randn_like(batch.motion))
-            scene = self.encode_scene(batch.scene_points)
-            x0 = self.denoiser(x_t, t, cond, scene, batch.mask)
-            simple = masked_mean((x0 - batch.motion).square(), batch.mask)
-            fk = masked_mean((_fk_positions(x0, self.offsets) - target_fk).square(), batch.mask)
-            total = tc.w_simple * simple + tc.w_fk_denoiser * fk
-            return total, {"simple": float(simple.detach()), "fk": float(fk.detach())}
+            return self._denoiser_loss(batch, target_fk)
         raise ValueError(f"unknown part {part!r}; expected one of {PARTS}")
+
+    def _denoiser_loss(self, batch: Batch, target_fk: Tensor) -> tuple[Tensor, dict[str, float]]:
+        tc = self.cfg.train
+        pick = None
+        if tc.prior_input > 0 and self.cfg.use_prior:
+            pick = (torch.rand(batch.batch_size) < tc.prior_input).to(batch.motion.device)
+            # The prior never saw the vertical world offset; at inference the floor anchor takes
+            # it out, so these rows go without it too.
+            batch = batch.without_world_offset(pick)
+        cond, _ = self.condition(batch.features)
+        t = self.diffusion.sample_t(batch.batch_size, None, tc.t_focus, tc.t_focus_max)
+        t = t.to(batch.motion.device)
+        x_t = self.diffusion.q_sample(batch.motion, t, torch.randn_like(batch.motion))
+        if pick is not None and bool(pick.any()):
+            t, x_t = self._prior_rows(t, x_t, cond, pick)
+        scene = self.encode_scene(batch.scene_points)
+        x0 = self.denoiser(x_t, t, cond, scene, batch.mask)
+        simple = masked_mean((x0 - batch.motion).square(), batch.mask)
+        fk = masked_mean((_fk_positions(x0, self.offsets) - target_fk).square(), batch.mask)
+        total = tc.w_simple * simple + tc.w_fk_denoiser * fk
+        return total, {"simple": float(simple.detach()), "fk": float(fk.detach())}
+
+    def _prior_rows(
+        self, t: Tensor, x_t: Tensor, cond: Tensor, pick: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Rows `pick` (B,) bool replaced by the sampler's first input: the prior's sample (eval
+        mode, no gradient: the prior is trained and frozen) at diffusion.t_start."""
+        d = self.cfg.diffusion
+        was_training = self.prior.training
+        self.prior.eval()
+        with torch.no_grad():
+            x = self.prior.sample(cond[pick], None, 0, self.cfg.prior.temperature)
+        self.prior.train(was_training)
+        t_s = torch.full((x.shape[0],), d.t_start, dtype=t.dtype, device=t.device)
+        if d.noise_init:
+            x = self.diffusion.q_sample(x, t_s, torch.randn_like(x))
+        t, x_t = t.clone(), x_t.clone()
+        t[pick], x_t[pick] = t_s, x
+        return t, x_t
 
     # --- inference ---------------------------------------------------------------------------
 

@@ -34,6 +34,7 @@ __all__ = [
     "DEFAULT_STRIDE",
     "FEATURES_PER_TRACKER",
     "FEATURE_DIM",
+    "HEIGHT_COLUMNS",
     "TRACKER_JOINTS",
     "WINDOW",
     "WindowFrame",
@@ -53,6 +54,8 @@ __all__ = [
 
 FEATURES_PER_TRACKER = 18
 FEATURE_DIM = FEATURES_PER_TRACKER * len(TRACKER_JOINTS)  # 54
+# Each tracker's height (window-frame y) in the signal: rot6d 6, rot-velocity 6, then x, y, z.
+HEIGHT_COLUMNS = tuple(FEATURES_PER_TRACKER * k + 13 for k in range(len(TRACKER_JOINTS)))
 WINDOW = 120  # frames at the 30 Hz model clock (4 s)
 DEFAULT_STRIDE = 30  # frames between window starts (1 s)
 

@@ -21,7 +21,7 @@ from model.dataset import (
 )
 from model.rotations import rot6d_to_matrix
 from model.scene_synthesis import contact_height
-from model.signals import heading_yaw
+from model.signals import HEIGHT_COLUMNS, heading_yaw
 from model.skeleton import NUM_JOINTS, forward_kinematics, load_body
 from tests.model.model_helpers import three_walk_clips
 
@@ -191,3 +191,27 @@ def test_real_bandai_clips_are_labelled_and_split_by_stratum(
     for i in range(4):
         gap = contact_height(b.joints[i].numpy()) - float(np.percentile(b.scene_points[i, :, 1], 5))
         assert abs(gap) < 0.02
+
+
+def test_taking_the_world_offset_back_out_restores_the_captured_heights(
+    cache: MotionCache,
+) -> None:
+    """Each window carries its vertical offset; `without_world_offset` on chosen rows gives
+    back the captured heights (trackers, joints, floor) and leaves the other rows lifted."""
+    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    clips, starts = ds.train.clip[:6], ds.train.start[:6]
+    lifted = ds.batch(clips, starts, np.random.default_rng(4), scene=True)
+    plain = ds.batch(clips, starts, np.random.default_rng(4), scene=True, augment=False)
+    assert lifted.world_dy is not None and plain.world_dy is not None
+    assert lifted.world_dy.abs().min() > 0 and not plain.world_dy.any()
+    rows = torch.tensor([True, False, True, False, True, True])
+    level = lifted.without_world_offset(rows)
+    cols = list(HEIGHT_COLUMNS)
+    torch.testing.assert_close(level.features[rows][..., cols], plain.features[rows][..., cols])
+    torch.testing.assert_close(level.joints[rows][..., 1], plain.joints[rows][..., 1])
+    torch.testing.assert_close(level.features[~rows], lifted.features[~rows])
+    assert level.world_dy is not None and not level.world_dy[rows].any()
+    assert level.scene_points is not None and lifted.scene_points is not None
+    drop = lifted.scene_points[..., 1].mean(1) - level.scene_points[..., 1].mean(1)
+    torch.testing.assert_close(drop, torch.where(rows, lifted.world_dy, 0.0))
+    assert torch.equal(level.motion, lifted.motion)  # rotations do not depend on height

@@ -72,3 +72,39 @@ def test_sampling_with_fusion_and_no_init_noise_keeps_a_prior_the_denoiser_ignor
     c = model.diffusion.fuse(prior, torch.full((2,), 4), torch.zeros_like(prior), 0.09)
     torch.testing.assert_close(fused, c)
     assert float(fused.abs().mean()) > 0.1 * float(prior.abs().mean())
+
+
+def test_prior_input_rows_are_the_samplers_first_input() -> None:
+    """With train.prior_input 1, every denoiser row gets what sampling feeds it: the prior's
+    sample (eval mode, whatever the prior's mode) at t_start; the prior gets no gradient."""
+    torch.manual_seed(0)
+    cfg = tiny_config()
+    cfg.diffusion.noise_init, cfg.prior.temperature = False, 0.0  # the realtime sampling
+    model = S2Fusion(cfg).train()
+    batch = random_batch(cfg, b=3)
+    cond, _ = model.condition(batch.features)
+    t = torch.zeros(3, dtype=torch.long)
+    noisy = torch.randn(3, cfg.window, 132)
+    t2, x2 = model._prior_rows(t, noisy, cond, torch.ones(3, dtype=torch.bool))
+    assert (t2 == cfg.diffusion.t_start).all() and not (t == t2).all()  # inputs not mutated
+    assert model.prior.training  # its mode is restored
+    with torch.no_grad():
+        expected = model.prior.eval().sample(cond, None, 0, cfg.prior.temperature)
+    torch.testing.assert_close(x2, expected)
+    t3, x3 = model._prior_rows(t, noisy, cond, torch.tensor([True, False, True]))
+    assert t3.tolist() == [cfg.diffusion.t_start, 0, cfg.diffusion.t_start]
+    assert torch.equal(x3[1], noisy[1])
+
+    model.train().cfg.train.prior_input = 1.0
+    model.zero_grad()
+    loss, _ = model.loss("denoiser", batch)
+    loss.backward()
+    assert all(p.grad is None for p in model.prior.parameters())
+    assert any(p.grad is not None for p in model.denoiser.parameters())
+
+
+def test_prior_input_is_a_fraction() -> None:
+    cfg = tiny_config()
+    cfg.train.prior_input = 1.5
+    with pytest.raises(ValueError, match="prior_input"):
+        cfg.validate()
