@@ -88,15 +88,7 @@ def variants(args: argparse.Namespace) -> list[Variant]:
         Variant("baseline-offline", "baseline.pt", "offline"),
         Variant(f"full@stride{n}", "s2fusion.pt", "streaming", ablate),
     ]
-    for name, key in (
-        ("no-prior", "use_prior"),
-        ("no-penetration-guidance", "guidance.penetration"),
-        ("no-phase-guidance", "guidance.phase"),
-        ("no-hand-alignment", "align_hands"),
-    ):
-        out.append(
-            Variant(name, "s2fusion.pt", "streaming", InferenceSettings(n, overrides={key: False}))
-        )
+    out += _switch_rows(args.checkpoints / "s2fusion.pt", n)
     # The hand alignment acts on any model's published pose: the baseline with and without it.
     out.append(Variant(f"baseline@stride{n}", "baseline.pt", "streaming", ablate))
     out.append(Variant("baseline-no-hand-alignment", "baseline.pt", "streaming",
@@ -121,6 +113,29 @@ def variants(args: argparse.Namespace) -> list[Variant]:
             name = f"{base}_{word}{SHIFT:g}m"
             out.append(Variant(name, path, "streaming", settings, off, shift_sets))
     return out
+
+
+SWITCHES = (
+    ("prior", "use_prior"),
+    ("penetration-guidance", "guidance.penetration"),
+    ("phase-guidance", "guidance.phase"),
+    ("hand-alignment", "align_hands"),
+)
+
+
+def _switch_rows(checkpoint: Path, stride: int) -> list[Variant]:
+    """One row per switch, flipped from the shipped setting: `no-X` where the model ships with
+    X on, `with-X` where it ships with X off (all on when the checkpoint is missing)."""
+    shipped = load_checkpoint(checkpoint)[0].cfg.to_dict() if checkpoint.is_file() else {}
+    rows = []
+    for label, key in SWITCHES:
+        node: Any = shipped
+        for part in key.split("."):
+            node = node.get(part, True) if isinstance(node, dict) else True
+        on = bool(node)
+        rows.append(Variant(f"{'no' if on else 'with'}-{label}", "s2fusion.pt", "streaming",
+                            InferenceSettings(stride, overrides={key: not on})))  # fmt: skip
+    return rows
 
 
 # --- ground truth, once per set ------------------------------------------------------------------

@@ -140,3 +140,22 @@ def test_bad_stride_and_history_are_clear_errors(layout: dict[str, Path]) -> Non
         eval_report.plot_losses([bad], layout["root"] / "x.png")
     with pytest.raises(SystemExit):
         eval_report.parse_args(["--checkpoints", "c", "--out", "o", "--sets", "cmu"])
+
+
+def test_switch_rows_flip_the_shipped_setting(tmp_path: Path) -> None:
+    """A model that ships with phase guidance off gets a with-phase-guidance row (turned on);
+    the switches it ships on get no-* rows."""
+    cfg = tiny()
+    cfg.guidance.phase = False
+    save_checkpoint(tmp_path / "s2fusion.pt", S2Fusion(cfg))
+    rows = {
+        v.name: v.settings.overrides for v in eval_report._switch_rows(tmp_path / "s2fusion.pt", 8)
+    }
+    assert rows == {
+        "no-prior": {"use_prior": False},
+        "no-penetration-guidance": {"guidance.penetration": False},
+        "with-phase-guidance": {"guidance.phase": True},
+        "no-hand-alignment": {"align_hands": False},
+    }
+    missing = eval_report._switch_rows(tmp_path / "absent.pt", 8)
+    assert [v.name for v in missing][2] == "no-phase-guidance"
