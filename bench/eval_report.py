@@ -22,6 +22,7 @@ import multiprocessing
 import sys
 import time
 from dataclasses import asdict, dataclass, field
+from functools import reduce
 from pathlib import Path
 from typing import Any
 
@@ -126,13 +127,10 @@ SWITCHES = (
 def _switch_rows(checkpoint: Path, stride: int) -> list[Variant]:
     """One row per switch, flipped from the shipped setting: `no-X` where the model ships with
     X on, `with-X` where it ships with X off (all on when the checkpoint is missing)."""
-    shipped = load_checkpoint(checkpoint)[0].cfg.to_dict() if checkpoint.is_file() else {}
+    cfg = load_checkpoint(checkpoint)[0].cfg if checkpoint.is_file() else None
     rows = []
     for label, key in SWITCHES:
-        node: Any = shipped
-        for part in key.split("."):
-            node = node.get(part, True) if isinstance(node, dict) else True
-        on = bool(node)
+        on = cfg is None or bool(reduce(getattr, key.split("."), cfg))
         rows.append(Variant(f"{'no' if on else 'with'}-{label}", "s2fusion.pt", "streaming",
                             InferenceSettings(stride, overrides={key: not on})))  # fmt: skip
     return rows
