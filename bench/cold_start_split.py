@@ -1,0 +1,73 @@
+"""Streaming at the service settings (stride 1, K 1, no guidance) on Bandai validation clips:
+MPJPE (mm) of the frames published from cold-start windows (the first N − 1 frames of a clip,
+whose window is padded by repeating the first frame) and of the frames published from full
+windows (the steady state of a running session).
+
+    .venv/bin/python -m bench.cold_start_split CHECKPOINT [CHECKPOINT ...] [--clips 16]
+
+Prints one JSON object. The clips are a seeded draw from the validation clips recorded in the
+first checkpoint; needs ../shared/data (the Bandai corpus).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bench.eval_report import val_files
+from model.checkpoint import load_checkpoint
+from model.eval_batch import InferenceSettings, apply
+from model.evaluate import GroundTruth, evaluate_clips, load_ground_truth
+
+BANDAI = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap"
+SERVICE = InferenceSettings(stride=1, steps=1, guidance=False)
+
+
+def split_errors(path: Path, clips: list[GroundTruth]) -> dict[str, float]:
+    model, _ = load_checkpoint(path)
+    apply(model, SERVICE)
+    cold: list[np.ndarray] = []
+    warm: list[np.ndarray] = []
+    for r in evaluate_clips(model, clips, mode="streaming", settings=SERVICE):
+        e = np.linalg.norm(r.pred_joints - r.gt_joints, axis=-1).mean(-1) * 1000.0
+        n = model.cfg.window - 1
+        cold.append(e[:n])
+        warm.append(e[n:])
+    c, w = np.concatenate(cold), np.concatenate(warm)
+    return {"cold_mm": round(float(c.mean()), 2), "warm_mm": round(float(w.mean()), 2)}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("checkpoints", nargs="+", type=Path)
+    p.add_argument("--clips", type=int, default=16, help="validation clips drawn (seed 4)")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    meta = load_checkpoint(args.checkpoints[0])[1]
+    files = val_files(
+        [BANDAI / "bandai-namco-1", BANDAI / "bandai-namco-2"], meta["data"]["val_clips"]
+    )
+    pick = np.random.default_rng(4).choice(len(files), min(args.clips, len(files)), replace=False)
+    clips = [load_ground_truth(files[i], 30.0, None) for i in pick]
+    window = load_checkpoint(args.checkpoints[0])[0].cfg.window
+    frames = sum(c.num_frames for c in clips)
+    cold = sum(min(c.num_frames, window - 1) for c in clips)
+    result = {
+        "bench": "cold_start_split",
+        "settings": {"stride": 1, "steps": 1, "guidance": False},
+        "clips": len(clips),
+        "frames": frames,
+        "cold_start_frames": cold,
+        "models": {str(path): split_errors(path, clips) for path in args.checkpoints},
+    }
+    print(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
