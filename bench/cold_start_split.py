@@ -28,18 +28,23 @@ BANDAI = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap"
 SERVICE = InferenceSettings(stride=1, steps=1, guidance=False)
 
 
-def split_errors(path: Path, clips: list[GroundTruth]) -> dict[str, float]:
+def split_errors(path: Path, clips: list[GroundTruth]) -> dict[str, float | None]:
+    """Mean per-frame MPJPE of the cold-start frames and of the rest (None where there are none)."""
     model, _ = load_checkpoint(path)
     apply(model, SERVICE)
+    n = model.cfg.window - 1
     cold: list[np.ndarray] = []
     warm: list[np.ndarray] = []
     for r in evaluate_clips(model, clips, mode="streaming", settings=SERVICE):
         e = np.linalg.norm(r.pred_joints - r.gt_joints, axis=-1).mean(-1) * 1000.0
-        n = model.cfg.window - 1
         cold.append(e[:n])
         warm.append(e[n:])
-    c, w = np.concatenate(cold), np.concatenate(warm)
-    return {"cold_mm": round(float(c.mean()), 2), "warm_mm": round(float(w.mean()), 2)}
+    return {"cold_mm": _mean(cold), "warm_mm": _mean(warm)}
+
+
+def _mean(parts: list[np.ndarray]) -> float | None:
+    values = np.concatenate(parts) if parts else np.zeros(0)
+    return round(float(values.mean()), 2) if len(values) else None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
