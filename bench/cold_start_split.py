@@ -53,13 +53,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--clips", type=int, default=16, help="validation clips drawn (seed 4)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    meta = load_checkpoint(args.checkpoints[0])[1]
+    first, meta = load_checkpoint(args.checkpoints[0])
     files = val_files(
         [BANDAI / "bandai-namco-1", BANDAI / "bandai-namco-2"], meta["data"]["val_clips"]
     )
     pick = np.random.default_rng(4).choice(len(files), min(args.clips, len(files)), replace=False)
     clips = [load_ground_truth(files[i], 30.0, None) for i in pick]
-    window = load_checkpoint(args.checkpoints[0])[0].cfg.window
+    window = first.cfg.window
     frames = sum(c.num_frames for c in clips)
     cold = sum(min(c.num_frames, window - 1) for c in clips)
     result = {

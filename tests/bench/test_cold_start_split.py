@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +21,14 @@ def test_split_partitions_the_streamed_frames(tmp_path: Path) -> None:
     torch.manual_seed(0)
     save_checkpoint(tmp_path / "m.pt", S2Fusion(tiny()))
     clip = load_ground_truth(CMU / "02_01.amc.gz", 30.0, CMU / "02.asf")
-    short = load_ground_truth(CMU / "02_01.amc.gz", 30.0, CMU / "02.asf")
-    short.joints, short.local_rot = short.joints[:10], short.local_rot[:10]
-    short.tracker_pos, short.tracker_quat = short.tracker_pos[:10], short.tracker_quat[:10]
+    first = slice(0, 10)
+    short = dataclasses.replace(
+        clip,
+        joints=clip.joints[first],
+        local_rot=clip.local_rot[first],
+        tracker_pos=clip.tracker_pos[first],
+        tracker_quat=clip.tracker_quat[first],
+    )
     split = split_errors(tmp_path / "m.pt", [clip])
     model, _ = load_checkpoint(tmp_path / "m.pt")
     apply(model, SERVICE)
