@@ -79,7 +79,9 @@ class Baseline(nn.Module):
         scene_feature: Tensor | None = None,
         steps: int | None = None,
         guidance: bool = True,
+        valid: Tensor | None = None,
     ) -> Tensor:
+        # `valid` is not used: the regressor trains attending padded frames (its loss skips them).
         with torch.no_grad():
             pred = self.predict(features)
         if known is not None and known_mask is not None:

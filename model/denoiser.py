@@ -38,7 +38,9 @@ class Denoiser(nn.Module):
     ) -> Tensor:
         """x_t (B, N, 132), t (B,) integer steps, cond (B, N, C), scene_feature (B, S) → x̂₀.
 
-        start > 0 (inference, no mask): frames before it are left zero, only later ones computed.
+        mask (B, N) True on valid frames: the others are not attended (training's short clips,
+        the sampler's cold-start padding). start > 0 (inference): frames before it are left zero,
+        only later ones computed.
         """
         b, n, _ = x_t.shape
         frames = self.frame_in(torch.cat([x_t, cond], dim=-1))
@@ -53,9 +55,5 @@ class Denoiser(nn.Module):
         pad = None
         if mask is not None:
             pad = torch.cat([mask.new_ones(b, n_extra), mask], dim=1).logical_not()
-        if start > 0:
-            if pad is not None:
-                raise ValueError("denoiser: start > 0 takes no mask")
-            return zero_head(self.out(encode_tail(self.encoder, seq, n_extra + start)), start)
-        h = self.encoder(seq, src_key_padding_mask=pad)
-        return self.out(h[:, n_extra:])
+        h = encode_tail(self.encoder, seq, n_extra + start, pad)
+        return zero_head(self.out(h), start)

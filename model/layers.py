@@ -27,19 +27,23 @@ def transformer_stack(
     )
 
 
-def encode_tail(stack: nn.TransformerEncoder, x: Tensor, start: int = 0) -> Tensor:
-    """`stack(x)[:, start:]` (batch first, no masks), at inference with its LAST layer run for
-    those rows only: the other rows' outputs feed nothing, so that layer's feed-forward and
-    projections for them are skipped. Same numbers up to float rounding; start 0 is `stack(x)`."""
+def encode_tail(
+    stack: nn.TransformerEncoder, x: Tensor, start: int = 0, pad: Tensor | None = None
+) -> Tensor:
+    """`stack(x, src_key_padding_mask=pad)[:, start:]` (batch first; pad (B, S) True on tokens
+    nobody attends), at inference with its LAST layer run for those rows only: the other rows'
+    outputs feed nothing, so that layer's feed-forward and projections for them are skipped. Same
+    numbers up to float rounding; start 0 is the plain stack."""
     if start == 0 or stack.training:
-        return stack(x)[:, start:]
+        return stack(x, src_key_padding_mask=pad)[:, start:]
     *first, last = stack.layers
     for layer in first:
-        x = layer(x)
+        x = layer(x, src_key_padding_mask=pad)
     if not last.norm_first:
         raise ValueError("encode_tail supports pre-norm layers only")
     h = last.norm1(x)
-    y = x[:, start:] + last.self_attn(h[:, start:], h, h, need_weights=False)[0]
+    attn = last.self_attn(h[:, start:], h, h, key_padding_mask=pad, need_weights=False)[0]
+    y = x[:, start:] + attn
     y = y + last.linear2(last.activation(last.linear1(last.norm2(y))))
     return y if stack.norm is None else stack.norm(y)
 

@@ -187,13 +187,16 @@ class S2Fusion(nn.Module):
         scene_feature: Tensor | None = None,
         steps: int | None = None,
         guidance: bool = True,
+        valid: Tensor | None = None,
     ) -> Tensor:
         """Motion (B, N, 132) for a window's signal (B, N, 54), by Algorithm 1.
 
         scene_points (B, P, 3) in the window frame; scene_feature: a cached encoder output to
         skip re-encoding; known/known_mask: frames to keep (inpainting); generator: one, or one
         per window (each window's noise then independent of its batch); guidance=False turns
-        both guidance losses off whatever the config says.
+        both guidance losses off whatever the config says; valid (B, N) bool: False on padding
+        (the sampler's cold start), which the denoiser then does not attend, as in training. The
+        prior's decoder attends it, as in training.
         """
         cfg = self.cfg
         if features.dim() != 3 or features.shape[-1] != FEATURE_DIM:
@@ -216,7 +219,7 @@ class S2Fusion(nn.Module):
         fusion = cfg.diffusion.fusion_sigma
 
         def predict(x_t: Tensor, t: Tensor) -> Tensor:
-            g = self.denoiser(x_t, t, cond, scene_feature, start=start)
+            g = self.denoiser(x_t, t, cond, scene_feature, valid, start)
             return self.diffusion.fuse(x_t, t, g, fusion) if fusion > 0 else g
 
         return self.diffusion.sample(

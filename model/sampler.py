@@ -5,8 +5,8 @@ quaternions (3, 4) x, y, z, w). Every `stride` new frames it normalises the wind
 encodes the scene (the feature is cached while the window origin stays in one cell), runs the
 window model with the frames it already published inside the window KEPT (inpainting), and
 publishes the newest `stride` frames. Cold start pads the window by repeating the first frame
-(masked: those frames are never kept nor published). `run_offline` drives the same code over a
-whole recording. A fixed seed gives identical output.
+(never kept nor published, and marked invalid to the model, as training marks short clips).
+`run_offline` drives the same code over a whole recording. A fixed seed gives identical output.
 
 A window run has three public steps, so that a caller (the service's model worker) can put the
 windows of several sessions through ONE forward pass: `prepare` builds a `WindowRequest` (the
@@ -69,6 +69,7 @@ class WindowModel(Protocol):
         scene_feature: Tensor | None = None,
         steps: int | None = None,
         guidance: bool = True,
+        valid: Tensor | None = None,
     ) -> Tensor: ...
 
 
@@ -113,7 +114,7 @@ class WindowRequest:
     output), known (1, N, 132) with known_mask (1, N): the published frames to keep (all false at
     cold start; both None without inpainting). head_world (n_new, 3), wrists_world (n_new, 2, 3)
     and wrists_quat (n_new, 2, 4), times: the frames the window publishes (their trackers);
-    first_index: the index of the first of them.
+    first_index: the index of the first of them; valid (1, N): False on cold-start padding.
     """
 
     sampler: StreamingSampler
@@ -130,6 +131,7 @@ class WindowRequest:
     wrists_quat: np.ndarray
     times: tuple[int | None, ...]
     first_index: int
+    valid: Tensor
 
     @property
     def n_new(self) -> int:
@@ -280,6 +282,7 @@ class StreamingSampler:
             wrists_quat=quat[self.window - n_new :, 1:].copy(),
             times=tuple(self._times)[-n_new:],
             first_index=self.frames_out,
+            valid=self._valid(),
         )
 
     def finish(self, request: WindowRequest, motion: Tensor) -> list[PoseFrame]:
@@ -293,6 +296,11 @@ class StreamingSampler:
         kept = torch.zeros(self.window, dtype=torch.bool) if mask is None else mask[0]
         self.last_run = WindowRun(motion, kept, request.frame)
         return self._publish(motion[self.window - request.n_new :], request)
+
+    def _valid(self) -> Tensor:
+        """(1, N) True on the window's real frames, False on the cold-start padding before them."""
+        n_real = min(self.frames_in, self.window)
+        return (torch.arange(self.window) >= self.window - n_real)[None]
 
     def _known(self, frame: WindowFrame) -> tuple[Tensor, Tensor]:
         """Published frames inside the window, in its frame: (1, N, 132) and mask (1, N).
@@ -425,6 +433,7 @@ def sample_batch(requests: Sequence[WindowRequest]) -> list[Tensor]:
             scene_feature=_stack([r.scene_feature for r in requests], dev),
             steps=first.steps,
             guidance=first.guidance,
+            valid=_padding_mask([r.valid for r in requests], dev),
         )
     return list(motion.cpu().unbind(0))
 
@@ -446,6 +455,12 @@ def _stack(parts: list[Tensor | None], dev: torch.device) -> Tensor | None:
     if len(present) != len(parts):  # equal batch keys rule this out
         raise ValueError("some windows of the batch lack an input the others have")
     return torch.cat(present).to(dev)
+
+
+def _padding_mask(valid: list[Tensor], dev: torch.device) -> Tensor | None:
+    """The batch's valid mask (B, N), or None when no window is padded (the unmasked path)."""
+    stacked = torch.cat(valid)
+    return None if bool(stacked.all()) else stacked.to(dev)
 
 
 def _points_to_window(world: Tensor, frame: WindowFrame) -> Tensor:

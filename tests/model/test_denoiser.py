@@ -39,3 +39,21 @@ def test_masked_frames_do_not_change_valid_outputs() -> None:
     a = net(x, t, cond, scene, mask)
     b = net(y, t, cond, scene, mask)
     torch.testing.assert_close(a[:, 4:], b[:, 4:])
+
+
+def test_the_tail_only_path_takes_the_padding_mask() -> None:
+    """Inference computes only frames from `start` on; with cold-start padding masked it must
+    still give the full masked pass's numbers there."""
+    net = _net()
+    x, cond, scene = torch.randn(2, 16, 132), torch.randn(2, 16, 57), torch.randn(2, 32)
+    mask = torch.ones(2, 16, dtype=torch.bool)
+    mask[0, :6] = False  # one padded window batched with a full one
+    t = torch.tensor([20, 40])
+    with torch.inference_mode():
+        full = net(x, t, cond, scene, mask)
+        tail = net(x, t, cond, scene, mask, start=5)
+        unmasked = net(x, t, cond, scene, None, start=5)
+    assert not tail[:, :5].any()
+    torch.testing.assert_close(tail[:, 5:], full[:, 5:], rtol=0, atol=1e-5)
+    assert not torch.allclose(unmasked[0, 6:], full[0, 6:], atol=1e-3)  # the mask is applied
+    torch.testing.assert_close(unmasked[1, 5:], full[1, 5:], rtol=0, atol=1e-5)

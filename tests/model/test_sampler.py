@@ -366,3 +366,41 @@ def test_published_wrists_are_on_their_trackers_when_aligned(
     error = np.linalg.norm(out.joints[:, [20, 21]] - pos[:, 1:], axis=-1)
     assert (error.max() < 1e-4) == align
     np.testing.assert_allclose(out.joints[:, HEAD], pos[:, 0], atol=1e-5)  # the head stays
+
+
+def test_cold_start_padding_is_marked_invalid_to_the_model(full_model: S2Fusion) -> None:
+    """Before the window fills, its repeated first frame is padding: the model is told so (the
+    denoiser trains with short clips' padding masked), and a full window has none."""
+    scene = _floor_scene()
+    pos, quat = _walking(full_model.cfg.window + 1)
+    sampler = StreamingSampler(full_model, scene, seed=2)
+    n, k = sampler.window, 5
+    for t in range(k):
+        sampler.add(pos[t], quat[t])
+    request = sampler.prepare()
+    assert request is not None
+    assert request.valid.tolist() == [[False] * (n - k) + [True] * k]
+    motion = sample_batch([request])[0]
+
+    def direct(valid: torch.Tensor | None) -> torch.Tensor:
+        with torch.no_grad():
+            return full_model.sample(
+                request.features,
+                request.points,
+                request.known,
+                request.known_mask,
+                [torch.Generator().manual_seed(2)],
+                scene_feature=request.scene_feature,
+                valid=valid,
+            )[0]
+
+    torch.testing.assert_close(motion, direct(request.valid), rtol=0, atol=1e-5)
+    assert not torch.allclose(motion[n - k :], direct(None)[n - k :], atol=1e-3)
+    sampler.finish(request, motion)
+    for t in range(k, n + 1):
+        sampler.add(pos[t], quat[t])
+        if sampler.pending >= sampler.stride:
+            last = sampler.prepare()
+            assert last is not None
+            sampler.finish(last, sample_batch([last])[0])
+    assert bool(last.valid.all())

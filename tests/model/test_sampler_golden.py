@@ -4,6 +4,8 @@ before the latency work (commit 8578d1d). Joint positions and root translations 
 frames that are not kept (`model.layers.encode_tail`), which changes float rounding (the networks'
 outputs agree to 1e-5: tested below), and with random weights some 6D outputs are nearly
 degenerate, so Gram-Schmidt amplifies that rounding (seen: 3e-5 in 0.02 % of the numbers).
+Re-recorded once since, when the sampler began to mark cold-start padding invalid to the denoiser
+(an intended change of results; with the mark forced off, the new code met the old recording).
 
 Random weights (seed 0) are enough: every published number passes through the whole path (ring,
 normalisation, scene crop and cache, prior, denoiser, inpainting, guidance, FK), so an
