@@ -129,6 +129,11 @@ class TrainConfig:
     # diffusion.t_start (noised there when noise_init), not the noised ground truth. The denoiser
     # then learns to correct the prior's errors. 0: none, as in the paper.
     prior_input: float = 0.0
+    # Training windows drawn as the streaming sampler's cold start sees them: this fraction keeps
+    # k ~ U[1, N-1] real frames at its end, the frames before repeating the first of them and
+    # masked (the sampler pads so for a stream's first N-1 frames). Training's own padding only
+    # comes from clips shorter than the window, with k >= min_frames. 0: none, as in the paper.
+    cold_start: float = 0.0
     seed: int = 0
 
 
@@ -180,6 +185,8 @@ class S2FusionConfig:
             raise ValueError(f"train.t_focus must be in [0, 1], got {tr.t_focus}")
         if not 0.0 <= tr.prior_input <= 1.0:
             raise ValueError(f"train.prior_input must be in [0, 1], got {tr.prior_input}")
+        if not 0.0 <= tr.cold_start <= 1.0:
+            raise ValueError(f"train.cold_start must be in [0, 1], got {tr.cold_start}")
         if not 0 < tr.t_focus_max < d.timesteps:
             raise ValueError(
                 f"train.t_focus_max must be in (0, {d.timesteps}), got {tr.t_focus_max}"

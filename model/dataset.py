@@ -333,14 +333,23 @@ class WindowDataset:
         *,
         scene: bool | None = None,
         offset: bool = False,
+        cold_start: float = 0.0,
     ) -> Batch:
         """Random windows of a split; offset: the random vertical world offset even without a
-        scene (the no-scene ablation must see the augmentations the full denoiser sees)."""
+        scene (the no-scene ablation must see the augmentations the full denoiser sees);
+        cold_start: this fraction of windows padded like a stream's first frames
+        (`TrainConfig.cold_start`)."""
         index = self.train if split == "train" else self.val
         if len(index) == 0:
             raise ValueError(f"no {split} windows")
         pick = rng.integers(len(index), size=batch_size)
-        return self.batch(index.clip[pick], index.start[pick], rng, scene=scene, offset=offset)
+        pad = None
+        if cold_start > 0:  # drawn only then: runs without it keep their random sequence
+            n = self.cfg.window
+            real = rng.integers(1, n, size=batch_size)
+            pad = np.where(rng.random(batch_size) < cold_start, n - real, 0)
+        clips, starts = index.clip[pick], index.start[pick]
+        return self.batch(clips, starts, rng, scene=scene, offset=offset, pad=pad)
 
     def batch(
         self,
@@ -351,17 +360,22 @@ class WindowDataset:
         scene: bool | None = None,
         augment: bool = True,
         offset: bool = False,
+        pad: np.ndarray | None = None,
     ) -> Batch:
         """The windows starting at `starts` of `clips`, in the window frame. augment=False keeps
         the captured world (no yaw, no offset; the scene still gets seeded furniture); offset:
-        draw the vertical world offset also when there is no scene."""
+        draw the vertical world offset also when there is no scene; pad (B,): at least this many
+        leading frames are padding (repeats of the first real frame, masked)."""
         cfg = self.cfg
         n = cfg.window
         with_scene = cfg.use_scene if scene is None else scene
-        rel = starts[:, None] + np.arange(n)[None]  # (B, N) frame within its clip
+        position = np.arange(n)[None]
+        # Leading padding: before the clip's first frame, or asked for (cold start).
+        lead = np.maximum(-starts, 0 if pad is None else pad)[:, None]
+        rel = starts[:, None] + np.maximum(position, lead)  # (B, N) frame within its clip
         length = self.cache.clip_start[clips + 1] - self.cache.clip_start[clips]
-        frame = self.cache.clip_start[clips][:, None] + np.clip(rel, 0, length[:, None] - 1)
-        mask = torch.from_numpy(rel >= 0)
+        frame = self.cache.clip_start[clips][:, None] + np.minimum(rel, length[:, None] - 1)
+        mask = torch.from_numpy(position >= lead)
         local = rot6d_to_matrix(self._local6d[frame].reshape(*frame.shape, NUM_JOINTS, 6))
         g_rot, joints = forward_kinematics(local, self._root[frame], self.offsets)
         yaw, dy, points = self._world(joints.numpy(), rng, with_scene, augment, offset)

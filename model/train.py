@@ -65,10 +65,12 @@ class LoopSettings:
 
 
 class Draw(NamedTuple):
-    """How a part's batches are drawn: with scene crops, with the vertical world offset."""
+    """How a part's batches are drawn: with scene crops, with the vertical world offset, with
+    this fraction of cold-start windows (training batches only)."""
 
     scene: bool
     offset: bool
+    cold_start: float = 0.0
 
 
 def parts_of(part: PartArg) -> tuple[Part, ...]:
@@ -220,7 +222,7 @@ def _train_part(
         log(f"[{part}] resuming at step {start}/{total}")
     scene = part == "denoiser" and cfg.use_scene
     # The denoiser always sees the vertical world offset, with or without a scene (ablation).
-    draw = Draw(scene=scene, offset=part == "denoiser")
+    draw = Draw(scene=scene, offset=part == "denoiser", cold_start=cfg.train.cold_start)
     pid = PARTS.index(part)
     val = _val_batches(data, bs, seed, pid, draw, loop.val_batches, log, part)
     warm = max(1, loop.warmup)  # independent of total, so a resumed run keeps the same schedule
@@ -278,7 +280,9 @@ def _batches(
 
     def make(step: int) -> Batch:
         rng = np.random.default_rng((seed, pid, step))
-        return data.sample("train", bs, rng, scene=draw.scene, offset=draw.offset)
+        return data.sample(
+            "train", bs, rng, scene=draw.scene, offset=draw.offset, cold_start=draw.cold_start
+        )
 
     if threads <= 0:
         yield from (make(s) for s in steps)

@@ -215,3 +215,22 @@ def test_taking_the_world_offset_back_out_restores_the_captured_heights(
     drop = lifted.scene_points[..., 1].mean(1) - level.scene_points[..., 1].mean(1)
     torch.testing.assert_close(drop, torch.where(rows, lifted.world_dy, 0.0))
     assert torch.equal(level.motion, lifted.motion)  # rotations do not depend on height
+
+
+def test_cold_start_windows_are_padded_like_the_streaming_sampler(cache: MotionCache) -> None:
+    """`pad` turns a window into a stream's cold start: its first frames repeat the first real
+    one and are masked; the real frames are the unpadded window's."""
+    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    clips, starts = ds.train.clip[:3], ds.train.start[:3]
+    pad = np.array([0, 5, 15])
+    plain = ds.batch(clips, starts, np.random.default_rng(0), scene=False, augment=False)
+    cold = ds.batch(clips, starts, np.random.default_rng(0), scene=False, augment=False, pad=pad)
+    for row, p in enumerate(pad.tolist()):
+        assert cold.mask[row].tolist() == [False] * p + [True] * (16 - p)
+        torch.testing.assert_close(cold.motion[row, p:], plain.motion[row, p:])
+        torch.testing.assert_close(cold.motion[row, :p], cold.motion[row, p].expand(p, -1))
+        torch.testing.assert_close(cold.features[row, :p], cold.features[row, p].expand(p, -1))
+    drawn = ds.sample("train", 32, np.random.default_rng(1), scene=False, cold_start=1.0)
+    assert (~drawn.mask).any(dim=1).all() and drawn.mask[:, -1].all()  # k >= 1 real frames
+    none = ds.sample("train", 32, np.random.default_rng(1), scene=False)
+    assert not (~none.mask).any()  # (these clips are longer than the window)

@@ -103,8 +103,9 @@ def test_prior_input_rows_are_the_samplers_first_input() -> None:
     assert any(p.grad is not None for p in model.denoiser.parameters())
 
 
-def test_prior_input_is_a_fraction() -> None:
+@pytest.mark.parametrize("key", ["prior_input", "cold_start"])
+def test_training_fractions_are_checked(key: str) -> None:
     cfg = tiny_config()
-    cfg.train.prior_input = 1.5
-    with pytest.raises(ValueError, match="prior_input"):
+    setattr(cfg.train, key, 1.5)
+    with pytest.raises(ValueError, match=key):
         cfg.validate()

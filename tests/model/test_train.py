@@ -154,3 +154,20 @@ def test_init_from_copies_pae_and_prior_for_an_ablation(
             "denoiser", data, no_pae, tmp_path / "bad", steps=1, loop=QUIET, log=lambda m: None,
             init_from=full / "s2fusion.pt",
         )  # fmt: skip
+
+
+def test_training_batches_take_the_cold_start_fraction_and_validation_does_not(
+    data: WindowDataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    seen: list[tuple[str, float]] = []
+    real = WindowDataset.sample
+
+    def sample(self: WindowDataset, split: str, *args: object, **kwargs: object):  # type: ignore[no-untyped-def]
+        seen.append((split, float(kwargs.get("cold_start", 0.0))))  # type: ignore[arg-type]
+        return real(self, split, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(WindowDataset, "sample", sample)
+    cfg = with_overrides(get_config("tiny"), ["train.cold_start=0.5"])
+    train("baseline", data, cfg, tmp_path, steps=2, loop=QUIET, log=lambda m: None)
+    assert seen.count(("train", 0.5)) == 2  # one batch per step (feature stats draw plain ones)
+    assert {c for split, c in seen if split == "val"} == {0.0}
