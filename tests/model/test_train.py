@@ -6,11 +6,13 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import torch
 
+from model.batch import Batch
 from model.checkpoint import load_checkpoint
 from model.config import get_config, with_overrides
 from model.dataset import MotionCache, WindowDataset, build_cache
@@ -162,9 +164,9 @@ def test_training_batches_take_the_cold_start_fraction_and_validation_does_not(
     seen: list[tuple[str, float]] = []
     real = WindowDataset.sample
 
-    def sample(self: WindowDataset, split: str, *args: object, **kwargs: object):  # type: ignore[no-untyped-def]
-        seen.append((split, float(kwargs.get("cold_start", 0.0))))  # type: ignore[arg-type]
-        return real(self, split, *args, **kwargs)  # type: ignore[arg-type]
+    def sample(self: WindowDataset, split: str, *args: Any, **kwargs: Any) -> Batch:
+        seen.append((split, float(kwargs.get("cold_start", 0.0))))
+        return real(self, split, *args, **kwargs)
 
     monkeypatch.setattr(WindowDataset, "sample", sample)
     cfg = with_overrides(get_config("tiny"), ["train.cold_start=0.5"])
