@@ -67,19 +67,19 @@ def probe(
         for t in ts:
             tt = torch.full((len(pick),), t, dtype=torch.long)
 
-            def denoised(x0: Tensor, tt: Tensor = tt) -> dict[str, float]:
-                noise = torch.randn(x0.shape, generator=g)
-                x_t = model.diffusion.q_sample(x0, tt, noise)
-                return _errors(model, model.denoiser(x_t, tt, cond, scene), target)
+            # In the diffusion's own space (standardised motion with diffusion.standardize).
+            def denoise(x_t: Tensor, tt: Tensor = tt) -> dict[str, float]:
+                x0 = model.from_diffusion(model.denoiser(x_t, tt, cond, scene))
+                return _errors(model, x0, target)
+
+            def noised(motion: Tensor, tt: Tensor = tt) -> Tensor:
+                x0 = model.to_diffusion(motion)
+                return model.diffusion.q_sample(x0, tt, torch.randn(x0.shape, generator=g))
 
             rows[str(t)] = {
-                "from_prior": denoised(prior),
-                "from_ground_truth": denoised(batch.motion),
-                "from_gaussian": _errors(
-                    model,
-                    model.denoiser(torch.randn(prior.shape, generator=g), tt, cond, scene),
-                    target,
-                ),
+                "from_prior": denoise(noised(prior)),
+                "from_ground_truth": denoise(noised(batch.motion)),
+                "from_gaussian": denoise(torch.randn(prior.shape, generator=g)),
             }
         out["denoiser_one_step_at_t"] = rows
         d = model.cfg.diffusion

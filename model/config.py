@@ -82,6 +82,10 @@ class DiffusionConfig:
     # x̃ = x_t/√ᾱ_t (noise σ_t) by c = s²/(s² + σ_t²), s this typical error of G (rot6d units);
     # it keeps the prior's information when the denoiser itself ignores x_t. 0: x̂₀ = G.
     fusion_sigma: float = 0.0
+    # True: diffuse the motion standardised per dimension ((m − μ)/σ, training-window statistics
+    # stored in the checkpoint), so that the schedule's noise is measured against each
+    # dimension's spread (half of the rot6d dimensions vary by less than σ_40). False: raw rot6d.
+    standardize: bool = False
 
 
 @dataclass

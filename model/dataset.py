@@ -451,6 +451,18 @@ class WindowDataset:
             )
         return yaw, dy, points
 
+    def motion_stats(
+        self, rng: np.random.Generator, windows: int = 512
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and std (132,) of the window-frame motion over random augmented training
+        windows (valid frames only)."""
+        rows = []
+        for _ in range(max(1, windows // 64)):
+            b = self.sample("train", 64, rng, scene=False)
+            rows.append(b.motion[b.mask])
+        m = torch.cat(rows)
+        return m.mean(0), m.std(0)
+
     def feature_stats(
         self, rng: np.random.Generator, windows: int = 512
     ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -48,6 +48,8 @@ class S2Fusion(nn.Module):
     offsets: Tensor
     feat_mean: Tensor
     feat_std: Tensor
+    motion_mean: Tensor | None
+    motion_std: Tensor | None
 
     def __init__(self, cfg: S2FusionConfig) -> None:
         super().__init__()
@@ -65,6 +67,11 @@ class S2Fusion(nn.Module):
         self.register_buffer("offsets", offsets)
         self.register_buffer("feat_mean", torch.zeros(FEATURE_DIM))
         self.register_buffer("feat_std", torch.ones(FEATURE_DIM))
+        # Tensors only with diffusion.standardize (None buffers stay out of the state dict, so
+        # checkpoints without the option load as before).
+        on = cfg.diffusion.standardize
+        self.register_buffer("motion_mean", torch.zeros(MOTION_DIM) if on else None)
+        self.register_buffer("motion_std", torch.ones(MOTION_DIM) if on else None)
 
     @property
     def uses_scene(self) -> bool:
@@ -78,6 +85,27 @@ class S2Fusion(nn.Module):
             raise ValueError(f"feature stats must be ({FEATURE_DIM},) each")
         self.feat_mean.copy_(mean)
         self.feat_std.copy_(std.clamp_min(1e-3))
+
+    def set_motion_stats(self, mean: Tensor, std: Tensor) -> None:
+        """Standardisation of the motion for the diffusion (`diffusion.standardize`); std is
+        floored so that a near-constant dimension does not blow its noise up."""
+        if self.motion_mean is None or self.motion_std is None:
+            raise ValueError("motion statistics need diffusion.standardize")
+        if mean.shape != (MOTION_DIM,) or std.shape != (MOTION_DIM,):
+            raise ValueError(f"motion stats must be ({MOTION_DIM},) each")
+        self.motion_mean.copy_(mean)
+        self.motion_std.copy_(std.clamp_min(1e-2))
+
+    def to_diffusion(self, motion: Tensor) -> Tensor:
+        """Motion (…, 132) → the space the diffusion runs in (the identity unless standardised)."""
+        if self.motion_mean is None or self.motion_std is None:
+            return motion
+        return (motion - self.motion_mean) / self.motion_std
+
+    def from_diffusion(self, x: Tensor) -> Tensor:
+        if self.motion_mean is None or self.motion_std is None:
+            return x
+        return x * self.motion_std + self.motion_mean
 
     def normalize(self, features: Tensor) -> Tensor:
         return (features - self.feat_mean) / self.feat_std
@@ -146,11 +174,12 @@ class S2Fusion(nn.Module):
         cond, _ = self.condition(batch.features)
         t = self.diffusion.sample_t(batch.batch_size, None, tc.t_focus, tc.t_focus_max)
         t = t.to(batch.motion.device)
-        x_t = self.diffusion.q_sample(batch.motion, t, torch.randn_like(batch.motion))
+        target = self.to_diffusion(batch.motion)
+        x_t = self.diffusion.q_sample(target, t, torch.randn_like(target))
         if pick is not None and bool(pick.any()):
             t, x_t = self._prior_rows(t, x_t, cond, pick)
         scene = self.encode_scene(batch.scene_points)
-        x0 = self.denoiser(x_t, t, cond, scene, batch.mask)
+        x0 = self.from_diffusion(self.denoiser(x_t, t, cond, scene, batch.mask))
         simple = masked_mean((x0 - batch.motion).square(), batch.mask)
         fk = masked_mean((_fk_positions(x0, self.offsets) - target_fk).square(), batch.mask)
         total = tc.w_simple * simple + tc.w_fk_denoiser * fk
@@ -165,7 +194,9 @@ class S2Fusion(nn.Module):
         was_training = self.prior.training
         self.prior.eval()
         with torch.no_grad():
-            x = self.prior.sample(cond[pick], None, 0, self.cfg.prior.temperature)
+            x = self.to_diffusion(
+                self.prior.sample(cond[pick], None, 0, self.cfg.prior.temperature)
+            )
         self.prior.train(was_training)
         t_s = torch.full((x.shape[0],), d.t_start, dtype=t.dtype, device=t.device)
         if d.noise_init:
@@ -210,7 +241,8 @@ class S2Fusion(nn.Module):
             if scene_feature is None:
                 scene_feature = self.encode_scene(scene_points)
             if cfg.use_prior:
-                x_init = self.prior.sample(cond, generator, start, cfg.prior.temperature)
+                prior = self.prior.sample(cond, generator, start, cfg.prior.temperature)
+                x_init = self.to_diffusion(prior)
                 t_start = cfg.diffusion.t_start
             else:  # ablation: plain diffusion from Gaussian noise at the last step
                 x_init = features.new_zeros(*features.shape[:2], MOTION_DIM)
@@ -222,18 +254,20 @@ class S2Fusion(nn.Module):
             g = self.denoiser(x_t, t, cond, scene_feature, valid, start)
             return self.diffusion.fuse(x_t, t, g, fusion) if fusion > 0 else g
 
-        return self.diffusion.sample(
+        guide = None if loss_fn is None else lambda x: loss_fn(self.from_diffusion(x))
+        x = self.diffusion.sample(
             predict,
             x_init,
             steps=steps,
             t_start=t_start,
-            guidance=loss_fn,
+            guidance=guide,
             eta=cfg.guidance.eta,
-            known=known,
+            known=None if known is None else self.to_diffusion(known),
             known_mask=known_mask,
             generator=generator,
             noise_init=cfg.diffusion.noise_init or not cfg.use_prior,
         )
+        return self.from_diffusion(x)
 
     def _guidance(
         self, features: Tensor, norm: Tensor, scene_points: Tensor | None

@@ -172,6 +172,8 @@ def _open(
     model = Baseline(config) if kind == "baseline" else S2Fusion(config)
     mean, std = data.feature_stats(np.random.default_rng((seed, 7)))
     model.set_feature_stats(mean, std)
+    if isinstance(model, S2Fusion) and config.diffusion.standardize:
+        model.set_motion_stats(*data.motion_stats(np.random.default_rng((seed, 8))))
     return model, {"done": [], "steps": {}, "optim": {}}
 
 

@@ -109,3 +109,45 @@ def test_training_fractions_are_checked(key: str) -> None:
     setattr(cfg.train, key, 1.5)
     with pytest.raises(ValueError, match=key):
         cfg.validate()
+
+
+def test_standardised_diffusion_runs_in_the_standardised_space() -> None:
+    """With diffusion.standardize, the denoiser sees and predicts (m − μ)/σ, and what comes
+    out (samples, loss targets) is back in rot6d; without it there are no such buffers."""
+    torch.manual_seed(0)
+    assert "motion_mean" not in S2Fusion(tiny_config()).state_dict()  # old checkpoints load
+    with pytest.raises(ValueError, match="standardize"):
+        S2Fusion(tiny_config()).set_motion_stats(torch.zeros(132), torch.ones(132))
+    cfg = tiny_config()
+    cfg.diffusion.standardize, cfg.diffusion.noise_init = True, False
+    cfg.diffusion.fusion_sigma = 0.0
+    model = S2Fusion(cfg).eval()
+    mean, std = torch.randn(132) * 0.3, torch.rand(132) * 0.2 + 0.05
+    model.set_motion_stats(mean, std)
+    assert {"motion_mean", "motion_std"} <= set(model.state_dict())
+    batch = random_batch(cfg, b=2)
+    seen: list[torch.Tensor] = []
+
+    def identity(x_t: torch.Tensor, *args: object, **kwargs: object) -> torch.Tensor:
+        seen.append(x_t.detach().clone())
+        return x_t
+
+    model.denoiser.forward = identity  # type: ignore[method-assign]
+    with torch.no_grad():
+        out = model.sample(
+            batch.features,
+            batch.scene_points,
+            generator=torch.Generator().manual_seed(1),
+            steps=1,
+            guidance=False,
+        )
+        cond, _ = model.condition(batch.features)
+        prior = model.prior.sample(cond, torch.Generator().manual_seed(1), 0, cfg.prior.temperature)
+    torch.testing.assert_close(seen[0], (prior - mean) / std)  # x at t_start, standardised
+    torch.testing.assert_close(out, prior, rtol=0, atol=1e-5)  # and back
+    model.diffusion.sample_t = lambda b, *a, **k: torch.zeros(b, dtype=torch.long)  # type: ignore[method-assign]
+    seen.clear()
+    loss, _ = model.loss("denoiser", batch)
+    target = (batch.motion - mean) / std
+    torch.testing.assert_close(seen[0], target, rtol=0, atol=0.1)  # t = 0: nearly x₀
+    assert float(loss) < 1e-2  # the identity at t = 0 is nearly right in rot6d

@@ -16,6 +16,7 @@ from model.batch import Batch
 from model.checkpoint import load_checkpoint
 from model.config import get_config, with_overrides
 from model.dataset import MotionCache, WindowDataset, build_cache
+from model.s2fusion import S2Fusion
 from model.train import LoopSettings, parts_of, train
 from service.cli import main
 
@@ -173,3 +174,15 @@ def test_training_batches_take_the_cold_start_fraction_and_validation_does_not(
     train("baseline", data, cfg, tmp_path, steps=2, loop=QUIET, log=lambda m: None)
     assert seen.count(("train", 0.5)) == 2  # one batch per step (feature stats draw plain ones)
     assert {c for split, c in seen if split == "val"} == {0.0}
+
+
+def test_a_fresh_standardised_run_stores_the_motion_statistics(
+    data: WindowDataset, tmp_path: Path
+) -> None:
+    cfg = with_overrides(get_config("tiny"), ["diffusion.standardize=true"])
+    train("pae", data, cfg, tmp_path, steps=1, loop=QUIET, log=lambda m: None)
+    model, _ = load_checkpoint(tmp_path / "s2fusion.pt")
+    assert isinstance(model, S2Fusion) and model.motion_std is not None
+    assert model.motion_mean is not None and model.motion_mean.abs().sum() > 0
+    assert not torch.allclose(model.motion_std, torch.ones(132))
+    assert bool((model.motion_std >= torch.tensor(1e-2)).all())  # floored
