@@ -53,9 +53,24 @@ async def pump(
             _feed(assembler, item, on_frame, recorder)
     finally:
         if pending is not None:
-            pending.cancel()
-            with contextlib.suppress(asyncio.CancelledError, StopAsyncIteration):
-                await pending
+            await _settle(pending, assembler, on_frame, recorder)
+
+
+async def _settle(
+    pending: asyncio.Future[TrackerSample | Tick],
+    assembler: FrameAssembler,
+    on_frame: Callable[[AssembledFrame], None],
+    recorder: InputRecorder | None,
+) -> None:
+    """On a stop: a sample the source already handed over was read from the device, so it is fed
+    (and recorded) like any other; a read still waiting is cancelled and waited for."""
+    if pending.done():
+        if not pending.cancelled() and pending.exception() is None:
+            _feed(assembler, pending.result(), on_frame, recorder)
+        return
+    pending.cancel()
+    with contextlib.suppress(asyncio.CancelledError, StopAsyncIteration):
+        await pending
 
 
 def _feed(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -51,3 +52,32 @@ def test_silent_source_is_ticked_and_the_emitting_tick_recorded(tmp_path: Path) 
     assert [type(x) for x in got.inputs] == [TrackerSample] * 3 + [Tick]
     assert got.inputs[-1] == Tick(t0 + 120 * MS)
     assert len(got.frames) == 1
+
+
+def test_a_sample_read_when_the_pump_is_stopped_is_still_recorded(tmp_path: Path) -> None:
+    """A stop (the record command's --duration cancels the pump) can land after the source has
+    handed over a sample and before the pump has fed it: that sample was read from the device,
+    so it must reach the recording."""
+    head = TrackerSample(TRACKED_ROLES[0], 10 * MS, np.zeros(3), np.array([0.0, 0, 0, 1]))
+    left = TrackerSample(TRACKED_ROLES[1], 11 * MS, np.zeros(3), np.array([0.0, 0, 0, 1]))
+
+    async def main() -> None:
+        task: asyncio.Task[None] | None = None
+
+        async def source() -> AsyncIterator[TrackerSample]:
+            yield head
+            assert task is not None
+            task.cancel()  # the stop arrives while this sample is being handed over
+            yield left
+            await asyncio.Event().wait()
+
+        with Recorder(tmp_path / "stop.mcap", SessionMeta("t")) as rec:
+            task = asyncio.ensure_future(
+                pump(source(), FrameAssembler(), lambda f: None, recorder=rec, tick_s=None)
+            )
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+    asyncio.run(main())
+    got = read_recording(tmp_path / "stop.mcap")
+    assert [s.t_host_ns for s in got.samples] == [10 * MS, 11 * MS]
