@@ -8,6 +8,7 @@ and on its last frame, the one streaming publishes) of:
 - the denoiser after one step from the prior's sample noised to t (Algorithm 1 with K = 1);
 - the denoiser from the ground truth noised to t, and from pure Gaussian input at the same t:
   a denoiser that uses x_t does much better on the first; one that ignores x_t does the same;
+  beside them the noised ground truth itself (rescaled), what copying x_t would give;
 - the whole sampler at the checkpoint's own settings (guidance off);
 - the baseline regressor, when given.
 
@@ -76,10 +77,17 @@ def probe(
                 x0 = model.to_diffusion(motion)
                 return model.diffusion.q_sample(x0, tt, torch.randn(x0.shape, generator=g))
 
+            truth_t = noised(batch.motion)
             rows[str(t)] = {
                 "from_prior": denoise(noised(prior)),
-                "from_ground_truth": denoise(noised(batch.motion)),
+                "from_ground_truth": denoise(truth_t),
                 "from_gaussian": denoise(torch.randn(prior.shape, generator=g)),
+                # x̃ = x_t/√ᾱ_t itself: what a denoiser that only copied its input would get
+                "copy_of_noised_ground_truth": _errors(
+                    model,
+                    model.from_diffusion(truth_t / model.diffusion.alpha_bar[t].sqrt()),
+                    target,
+                ),
             }
         out["denoiser_one_step_at_t"] = rows
         d = model.cfg.diffusion
