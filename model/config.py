@@ -138,6 +138,10 @@ class TrainConfig:
     # masked (the sampler pads so for a stream's first N-1 frames). Training's own padding only
     # comes from clips shorter than the window, with k >= min_frames. 0: none, as in the paper.
     cold_start: float = 0.0
+    # The last `cooldown` steps of each part's run take the learning rate linearly down to
+    # lr / cooldown at its final step (0: constant after warm-up, as before). The schedule reads
+    # the run's total steps, so a run resumed with another --steps moves its cool-down with it.
+    cooldown: int = 0
     seed: int = 0
 
 
@@ -191,6 +195,8 @@ class S2FusionConfig:
             raise ValueError(f"train.prior_input must be in [0, 1], got {tr.prior_input}")
         if not 0.0 <= tr.cold_start <= 1.0:
             raise ValueError(f"train.cold_start must be in [0, 1], got {tr.cold_start}")
+        if tr.cooldown < 0:
+            raise ValueError(f"train.cooldown must be >= 0 steps, got {tr.cooldown}")
         if not 0 < tr.t_focus_max < d.timesteps:
             raise ValueError(
                 f"train.t_focus_max must be in (0, {d.timesteps}), got {tr.t_focus_max}"

@@ -61,6 +61,7 @@ class LoopSettings:
     val_batches: int = 4
     ckpt_every: int = 500
     warmup: int = 100
+    snapshot_every: int = 0  # >0: also keep the weights every this many steps in out/snapshots
     data_threads: int = 0  # >0: build the next batches in background threads (GPU training)
 
 
@@ -235,7 +236,7 @@ def _train_part(
         torch.manual_seed(seed * 10_000_019 + pid * 1_000_003 + step)
         model.train()
         for g in opt.param_groups:
-            g["lr"] = cfg.train.lr * min(1.0, step / warm)
+            g["lr"] = cfg.train.lr * lr_factor(step, total, warm, cfg.train.cooldown)
         loss, logs = _loss(model, part, batch.to(dev))
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -260,12 +261,24 @@ def _train_part(
             state["steps"][part] = step
             state["optim"][part] = opt.state_dict()
             _save(model, state, data, out)
+        if loop.snapshot_every > 0 and step % loop.snapshot_every == 0:
+            _snapshot(model, state, data, out, part, step)
     state["done"] = sorted({*state["done"], part}, key=PARTS.index)
     state["steps"][part] = step
     state["optim"][part] = opt.state_dict()
     _save(model, state, data, out)
     result.steps[part] = step
     log(f"[{part}] done: {step} steps; checkpoint {out / (model.kind + '.pt')}")
+
+
+def lr_factor(step: int, total: int, warmup: int, cooldown: int) -> float:
+    """The learning rate's multiplier at `step` (1-based) of a `total`-step run: linear warm-up
+    over `warmup` steps, then 1, then (cooldown > 0) linear decay over the last `cooldown` steps
+    to 1 / cooldown at the final step."""
+    factor = min(1.0, step / max(1, warmup))
+    if cooldown > 0:
+        factor *= min(1.0, (total - step + 1) / cooldown)
+    return factor
 
 
 def _batches(
@@ -367,6 +380,21 @@ def _save(model: Model, state: dict, data: WindowDataset, out: Path) -> None:
     tmp = state_path.with_name(state_path.name + ".tmp")
     torch.save(state, tmp)
     tmp.replace(state_path)
+
+
+def _snapshot(
+    model: Model, state: dict, data: WindowDataset, out: Path, part: Part, step: int
+) -> None:
+    """The weights at `step` as out/snapshots/<kind>-<part>-<step>.pt (for weight averaging or
+    picking a step); the training state is not kept with them."""
+    steps = {**state["steps"], part: step}
+    (out / "snapshots").mkdir(exist_ok=True)
+    save_checkpoint(
+        out / "snapshots" / f"{model.kind}-{part}-{step}.pt",
+        model,
+        data=data.describe(),
+        meta={"done": list(state["done"]), "steps": steps, "snapshot": True},
+    )
 
 
 def _append(path: Path, part: str, step: int, split: str, loss: float, logs: dict) -> None:

@@ -83,6 +83,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log-every", type=int, default=20, help="steps between progress lines")
     p.add_argument("--val-every", type=int, default=200, help="steps between validations")
     p.add_argument("--ckpt-every", type=int, default=500, help="steps between checkpoints")
+    p.add_argument(
+        "--snapshot-every",
+        type=int,
+        default=0,
+        help="also keep the weights every this many steps as OUT/snapshots/KIND-PART-STEP.pt "
+        "(for weight averaging; default 0: none)",
+    )
     p.set_defaults(func=run)
 
 
@@ -93,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
     from model.dataset import WindowDataset, build_cache
     from model.train import LoopSettings, train
 
+    if args.snapshot_every < 0:
+        raise ValueError(f"--snapshot-every must be >= 0, got {args.snapshot_every}")
     for name in ("steps", "batch_size", "workers", "stride", "log_every", "val_every", "threads"):
         value = getattr(args, name)
         if value is not None and value <= 0:
@@ -116,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
         log_every=args.log_every,
         val_every=args.val_every,
         ckpt_every=args.ckpt_every,
+        snapshot_every=args.snapshot_every,
         data_threads=max(0, args.data_threads),
     )
     result = train(

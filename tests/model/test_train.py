@@ -17,7 +17,7 @@ from model.checkpoint import load_checkpoint
 from model.config import get_config, with_overrides
 from model.dataset import MotionCache, WindowDataset, build_cache
 from model.s2fusion import S2Fusion
-from model.train import LoopSettings, parts_of, train
+from model.train import LoopSettings, lr_factor, parts_of, train
 from service.cli import main
 
 CMU = Path(__file__).resolve().parents[2] / "assets" / "cmu"
@@ -186,3 +186,31 @@ def test_a_fresh_standardised_run_stores_the_motion_statistics(
     assert model.motion_mean is not None and model.motion_mean.abs().sum() > 0
     assert not torch.allclose(model.motion_std, torch.ones(132))
     assert bool((model.motion_std >= torch.tensor(1e-2)).all())  # floored
+
+
+def test_lr_factor_warms_up_holds_then_cools_down_to_one_over_cooldown() -> None:
+    assert [lr_factor(s, 10, 2, 0) for s in (1, 2, 10)] == [0.5, 1.0, 1.0]
+    assert [lr_factor(s, 10, 1, 4) for s in range(6, 11)] == [1.0, 1.0, 0.75, 0.5, 0.25]
+    # A resumed run with more steps moves the cool-down to its new end.
+    assert lr_factor(10, 20, 1, 4) == 1.0
+
+
+def test_the_loop_runs_the_cooldown_schedule(data: WindowDataset, tmp_path: Path) -> None:
+    cfg = with_overrides(get_config("tiny"), ["train.cooldown=4", "train.lr=0.01"])
+    train("baseline", data, cfg, tmp_path, steps=3, loop=QUIET, log=lambda m: None)
+    state = torch.load(tmp_path / "baseline.state.pt", weights_only=False)
+    # The last step ran at lr * (3 - 3 + 1) / 4.
+    assert state["optim"]["baseline"]["param_groups"][0]["lr"] == pytest.approx(0.0025)
+
+
+def test_snapshots_keep_the_weights_every_n_steps(data: WindowDataset, tmp_path: Path) -> None:
+    loop = LoopSettings(log_every=1, val_every=2, val_batches=1, ckpt_every=2, snapshot_every=2)
+    train("baseline", data, get_config("tiny"), tmp_path, steps=5, loop=loop, log=lambda m: None)
+    names = sorted(p.name for p in (tmp_path / "snapshots").iterdir())
+    assert names == ["baseline-baseline-2.pt", "baseline-baseline-4.pt"]
+    snap, meta = load_checkpoint(tmp_path / "snapshots" / "baseline-baseline-4.pt")
+    last, _ = load_checkpoint(tmp_path / "baseline.pt")
+    assert meta["meta"]["steps"] == {"baseline": 4}
+    # Step 4's weights, not the final ones.
+    pairs = zip(snap.parameters(), last.parameters(), strict=True)
+    assert not all(torch.equal(a, b) for a, b in pairs)
