@@ -23,16 +23,15 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from bench.probe_inputs import add_arguments, load_inputs
 from model.baseline import Baseline
 from model.batch import Batch
-from model.checkpoint import load_checkpoint
-from model.dataset import WindowDataset, build_cache
+from model.dataset import WindowDataset
 from model.metrics import LOWER_JOINTS
 from model.s2fusion import S2Fusion, _fk_positions
 
@@ -99,37 +98,15 @@ def depth_rows(
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--checkpoint", type=Path, default=Path("checkpoints/s2fusion.pt"))
-    p.add_argument("--baseline", type=Path, help="baseline checkpoint to compare")
-    p.add_argument("--data", nargs="+", required=True, help="the training corpus (for its split)")
-    p.add_argument("--cache", type=Path, default=Path("/tmp/s2cache"), help="motion cache folder")
-    p.add_argument("--val-fraction", type=float, default=0.1, help="as the checkpoint was trained")
-    p.add_argument("--seed", type=int, default=0, help="split seed, as the checkpoint was trained")
+    add_arguments(p)
     p.add_argument("--k", default="10,30,60,120", help="real frames in the window (comma list)")
     p.add_argument("--windows", type=int, default=96, help="validation windows per k")
     p.add_argument("--last", type=int, default=10, help="frames scored at each window's end")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    model, meta = load_checkpoint(args.checkpoint)
-    if not isinstance(model, S2Fusion):
-        p.error(f"{args.checkpoint} is not an S²Fusion checkpoint")
-    base = None
-    if args.baseline is not None:
-        base, _ = load_checkpoint(args.baseline)
-        if not isinstance(base, Baseline):
-            p.error(f"{args.baseline} is not a baseline checkpoint")
+    model, meta, base, data = load_inputs(p, args)
     if not 1 <= args.last <= model.cfg.window:
         p.error(f"--last must be in [1, {model.cfg.window}]")
-    data = WindowDataset(
-        build_cache(args.data, args.cache),
-        model.cfg,
-        val_fraction=args.val_fraction,
-        seed=args.seed,
-        stride=10,
-    )
-    trained = meta.get("data", {}).get("val_clips")
-    if trained is not None and sorted(trained) != sorted(data.describe()["val_clips"]):  # type: ignore[arg-type]
-        p.error("this split is not the checkpoint's validation split: check --val-fraction/--seed")
     try:
         ks = [int(k) for k in args.k.split(",")]
         rows = depth_rows(model, data, base, ks, args.windows, args.last, 5)

@@ -12,7 +12,7 @@ and on its last frame, the one streaming publishes) of:
 - the whole sampler at the checkpoint's own settings (guidance off);
 - the baseline regressor, when given.
 
-    .venv/bin/python bench/denoiser_probe.py --checkpoint checkpoints/s2fusion.pt \
+    .venv/bin/python -m bench.denoiser_probe --checkpoint checkpoints/s2fusion.pt \
         --baseline checkpoints/baseline.pt \
         --data ../shared/data/mocap/bandai-namco-1 ../shared/data/mocap/bandai-namco-2
 
@@ -25,15 +25,14 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from bench.probe_inputs import add_arguments, load_inputs
 from model.baseline import Baseline
-from model.checkpoint import load_checkpoint
-from model.dataset import WindowDataset, build_cache
+from model.dataset import WindowDataset
 from model.s2fusion import S2Fusion, _fk_positions
 
 
@@ -112,32 +111,12 @@ def probe(
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--checkpoint", type=Path, default=Path("checkpoints/s2fusion.pt"))
-    p.add_argument("--baseline", type=Path, help="baseline checkpoint to compare")
-    p.add_argument("--data", nargs="+", required=True, help="the training corpus (for its split)")
-    p.add_argument("--cache", type=Path, default=Path("/tmp/s2cache"), help="motion cache folder")
-    p.add_argument("--val-fraction", type=float, default=0.1, help="as the checkpoint was trained")
-    p.add_argument("--seed", type=int, default=0, help="split seed, as the checkpoint was trained")
+    add_arguments(p)
     p.add_argument("--windows", type=int, default=128, help="validation windows probed")
     p.add_argument("--t", default="1,10,25,50,100,200,400", help="timesteps probed")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    model, meta = load_checkpoint(args.checkpoint)
-    if not isinstance(model, S2Fusion):
-        p.error(f"{args.checkpoint} is not an S²Fusion checkpoint")
-    base = None
-    if args.baseline is not None:
-        base, _ = load_checkpoint(args.baseline)
-        if not isinstance(base, Baseline):
-            p.error(f"{args.baseline} is not a baseline checkpoint")
-    cache = build_cache(args.data, args.cache)
-    data = WindowDataset(
-        cache, model.cfg, val_fraction=args.val_fraction, seed=args.seed, stride=10
-    )
-    trained = meta.get("data", {}).get("val_clips")
-    ours = data.describe()["val_clips"]
-    if trained is not None and sorted(trained) != sorted(ours):  # type: ignore[arg-type]
-        p.error("this split is not the checkpoint's validation split: check --val-fraction/--seed")
+    model, meta, base, data = load_inputs(p, args)
     ts = [int(t) for t in args.t.split(",")]
     result = {
         "bench": "denoiser_probe",

@@ -12,20 +12,13 @@ from torch import Tensor
 from bench.cold_start_depth import depth_rows
 from model.baseline import Baseline
 from model.config import get_config
-from model.dataset import WindowDataset, build_cache
+from model.dataset import WindowDataset
 from model.s2fusion import S2Fusion
 from tests.model.model_helpers import one_thread, three_walk_clips  # noqa: F401
 
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory: pytest.TempPathFactory) -> WindowDataset:
-    d = three_walk_clips(tmp_path_factory.mktemp("mocap"))
-    cache = build_cache([d], tmp_path_factory.mktemp("cache"), log=lambda m: None)
-    return WindowDataset(cache, get_config("tiny"), val_fraction=0.34, seed=0, stride=4)
-
-
 def test_rows_per_depth_with_the_padding_masked(
-    data: WindowDataset, monkeypatch: pytest.MonkeyPatch
+    walk_windows: WindowDataset, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     torch.manual_seed(0)
     model = S2Fusion(get_config("tiny")).eval()
@@ -40,7 +33,7 @@ def test_rows_per_depth_with_the_padding_masked(
     monkeypatch.setattr(S2Fusion, "sample", spy)
     prior_sample = model.prior.sample
     base = Baseline(get_config("tiny")).eval()
-    rows = depth_rows(model, data, base, [3, n], windows=4, last=2, seed=0)
+    rows = depth_rows(model, walk_windows, base, [3, n], windows=4, last=2, seed=0)
     assert list(rows) == ["3", str(n)]
     assert set(rows["3"]) == {"s2fusion", "s2fusion_from_baseline", "prior_mean", "baseline"}
     # Two sampler calls per k (own prior, baseline's x_t), each masked to the k real frames.
@@ -49,4 +42,4 @@ def test_rows_per_depth_with_the_padding_masked(
     assert model.prior.sample == prior_sample
     assert rows["3"]["s2fusion"] != rows[str(n)]["s2fusion"]
     with pytest.raises(ValueError, match="k must be in"):
-        depth_rows(model, data, None, [0], windows=2, last=1, seed=0)
+        depth_rows(model, walk_windows, None, [0], windows=2, last=1, seed=0)

@@ -3,14 +3,13 @@
 
 from __future__ import annotations
 
-import pytest
 import torch
 from torch import Tensor, nn
 
 from bench.denoiser_probe import probe
 from model.baseline import Baseline
 from model.config import get_config
-from model.dataset import WindowDataset, build_cache
+from model.dataset import WindowDataset
 from model.s2fusion import S2Fusion
 from tests.model.model_helpers import one_thread, three_walk_clips  # noqa: F401
 
@@ -26,24 +25,17 @@ class _Copy(nn.Module):
         return x_t / self.alpha_bar[t].sqrt()[:, None, None]
 
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory: pytest.TempPathFactory) -> WindowDataset:
-    d = three_walk_clips(tmp_path_factory.mktemp("mocap"))
-    cache = build_cache([d], tmp_path_factory.mktemp("cache"), log=lambda m: None)
-    return WindowDataset(cache, get_config("tiny"), val_fraction=0.34, seed=0, stride=4)
-
-
 def test_probe_separates_a_copying_denoiser_from_one_that_ignores_x_t(
-    data: WindowDataset,
+    walk_windows: WindowDataset,
 ) -> None:
     torch.manual_seed(0)
     model = S2Fusion(get_config("tiny")).eval()
     kw = {"windows": 6, "ts": [1, 40], "seed": 0}
-    plain = probe(model, data, Baseline(get_config("tiny")).eval(), **kw)  # type: ignore[arg-type]
+    plain = probe(model, walk_windows, Baseline(get_config("tiny")).eval(), **kw)  # type: ignore[arg-type]
     assert set(plain) >= {"windows", "prior_sample", "prior_mean", "baseline", "sampler"}
     assert set(plain["denoiser_one_step_at_t"]) == {"1", "40"}  # type: ignore[arg-type]
     model.denoiser = _Copy(model.diffusion.alpha_bar)  # type: ignore[assignment]
-    copy = probe(model, data, None, **kw)  # type: ignore[arg-type]
+    copy = probe(model, walk_windows, None, **kw)  # type: ignore[arg-type]
     low = copy["denoiser_one_step_at_t"]["1"]  # type: ignore[index]
     # copying the nearly clean ground truth is nearly exact; copying noise is not
     assert low["from_ground_truth"]["window_mm"] < 0.2 * low["from_gaussian"]["window_mm"]
