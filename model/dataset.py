@@ -456,19 +456,17 @@ class WindowDataset:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and std (132,) of the window-frame motion over random augmented training
         windows (valid frames only)."""
-        rows = []
-        for _ in range(max(1, windows // 64)):
-            b = self.sample("train", 64, rng, scene=False)
-            rows.append(b.motion[b.mask])
-        m = torch.cat(rows)
+        m = torch.cat([b.motion[b.mask] for b in self._stat_batches(rng, windows)])
         return m.mean(0), m.std(0)
 
     def feature_stats(
         self, rng: np.random.Generator, windows: int = 512
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and std (54,) of the tracker features over random augmented training windows."""
-        feats = []
-        for _ in range(max(1, windows // 64)):
-            feats.append(self.sample("train", 64, rng, scene=False).features)
+        feats = [b.features for b in self._stat_batches(rng, windows)]
         f = torch.cat(feats).reshape(-1, feats[0].shape[-1])
         return f.mean(0), f.std(0)
+
+    def _stat_batches(self, rng: np.random.Generator, windows: int) -> list[Batch]:
+        """The random augmented training batches (64 windows each, no scene) statistics read."""
+        return [self.sample("train", 64, rng, scene=False) for _ in range(max(1, windows // 64))]

@@ -369,12 +369,7 @@ def _init_parts(model: Model, state: dict, source: Path, parts: Sequence[Part], 
 
 def _save(model: Model, state: dict, data: WindowDataset, out: Path) -> None:
     extra = {"init_from": state["init_from"]} if "init_from" in state else {}
-    save_checkpoint(
-        out / f"{model.kind}.pt",
-        model,
-        data=data.describe(),
-        meta={"done": list(state["done"]), "steps": dict(state["steps"]), **extra},
-    )
+    _write_weights(out / f"{model.kind}.pt", model, state, data, dict(state["steps"]), extra)
     # Temp file then rename, like the checkpoint: a kill mid-write must not truncate the state.
     state_path = out / f"{model.kind}.state.pt"
     tmp = state_path.with_name(state_path.name + ".tmp")
@@ -387,14 +382,16 @@ def _snapshot(
 ) -> None:
     """The weights at `step` as out/snapshots/<kind>-<part>-<step>.pt (for weight averaging or
     picking a step); the training state is not kept with them."""
-    steps = {**state["steps"], part: step}
     (out / "snapshots").mkdir(exist_ok=True)
-    save_checkpoint(
-        out / "snapshots" / f"{model.kind}-{part}-{step}.pt",
-        model,
-        data=data.describe(),
-        meta={"done": list(state["done"]), "steps": steps, "snapshot": True},
-    )
+    path = out / "snapshots" / f"{model.kind}-{part}-{step}.pt"
+    _write_weights(path, model, state, data, {**state["steps"], part: step}, {"snapshot": True})
+
+
+def _write_weights(
+    path: Path, model: Model, state: dict, data: WindowDataset, steps: dict, extra: dict
+) -> None:
+    meta = {"done": list(state["done"]), "steps": steps, **extra}
+    save_checkpoint(path, model, data=data.describe(), meta=meta)
 
 
 def _append(path: Path, part: str, step: int, split: str, loss: float, logs: dict) -> None:
