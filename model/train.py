@@ -31,6 +31,7 @@ from model.checkpoint import load_checkpoint, save_checkpoint
 from model.config import S2FusionConfig
 from model.dataset import WindowDataset
 from model.s2fusion import S2Fusion
+from model.warm_start import denoiser_from_baseline
 
 Part = Literal["pae", "prior", "denoiser", "baseline"]
 PartArg = Literal["pae", "prior", "denoiser", "baseline", "all"]
@@ -97,6 +98,7 @@ def train(
     log: Log = _stderr,
     init_from: str | Path | None = None,
     init_parts: Sequence[Part] = ("pae", "prior"),
+    denoiser_from: str | Path | None = None,
 ) -> TrainResult:
     """Train `part` ("all": pae, prior, denoiser, then the baseline) and write checkpoints to out.
 
@@ -105,6 +107,8 @@ def train(
     checkpoint in `out` is an error rather than silently overwritten. init_from: a fresh S²Fusion
     starts with `init_parts` (and the feature statistics) copied from this checkpoint and counted
     as trained — an ablation that changes only the denoiser reuses the full model's PAE and prior.
+    denoiser_from: a baseline checkpoint whose transformer a denoiser that has not yet trained
+    starts from (`model.warm_start`).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -127,6 +131,8 @@ def train(
         model, state = _open(kind, out, config, data, seed, log)
         if init_from is not None and kind == "s2fusion" and not state["done"]:
             _init_parts(model, state, Path(init_from), init_parts, log)
+        if denoiser_from is not None and p == "denoiser" and _fresh(state, p):
+            _warm_start(model, state, Path(denoiser_from), log)
         if p == "denoiser" and "pae" not in state["done"] and model.cfg.use_pae:
             log("[denoiser] warning: the PAE is untrained; train 'pae' first (or 'all')")
         total = steps if steps is not None else _config_steps(model.cfg, p)
@@ -367,8 +373,26 @@ def _init_parts(model: Model, state: dict, source: Path, parts: Sequence[Part], 
     log(f"[s2fusion] {', '.join(parts)} and feature statistics copied from {source}")
 
 
+def _fresh(state: dict, part: Part) -> bool:
+    """True while `part` has taken no step (a resumed run keeps the weights it has)."""
+    return int(state["steps"].get(part, 0)) == 0 and part not in state["optim"]
+
+
+def _warm_start(model: Model, state: dict, source: Path, log: Log) -> None:
+    """The denoiser from the baseline checkpoint `source`'s transformer."""
+    if not isinstance(model, S2Fusion):
+        raise ValueError("denoiser_from applies to the S²Fusion model only")
+    base, meta = load_checkpoint(source)
+    if not isinstance(base, Baseline):
+        raise ValueError(f"{source}: not a baseline checkpoint (kind {meta.get('kind')!r})")
+    denoiser_from_baseline(model, base)
+    steps = int(meta.get("meta", {}).get("steps", {}).get("baseline", 0))
+    state["denoiser_from"] = {"file": str(source), "sha256": meta.get("sha256"), "steps": steps}
+    log(f"[denoiser] starts from the baseline's transformer ({source}, {steps} steps)")
+
+
 def _save(model: Model, state: dict, data: WindowDataset, out: Path) -> None:
-    extra = {"init_from": state["init_from"]} if "init_from" in state else {}
+    extra = {k: state[k] for k in ("init_from", "denoiser_from") if k in state}
     _write_weights(out / f"{model.kind}.pt", model, state, data, dict(state["steps"]), extra)
     # Temp file then rename, like the checkpoint: a kill mid-write must not truncate the state.
     state_path = out / f"{model.kind}.state.pt"

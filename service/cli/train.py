@@ -80,6 +80,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="pae,prior",
         help="comma-separated parts copied by --init-from (default: %(default)s)",
     )
+    p.add_argument(
+        "--denoiser-from",
+        type=Path,
+        default=None,
+        metavar="BASELINE_CKPT",
+        help="start a denoiser that has not trained yet from this baseline checkpoint's "
+        "transformer (same sizes; its x_t, PAE and scene inputs start with no effect)",
+    )
     p.add_argument("--log-every", type=int, default=20, help="steps between progress lines")
     p.add_argument("--val-every", type=int, default=200, help="steps between validations")
     p.add_argument("--ckpt-every", type=int, default=500, help="steps between checkpoints")
@@ -113,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--init-parts: unknown part(s) {unknown}; expected pae, prior, denoiser")
     if args.init_from is not None and not args.init_from.is_file():
         raise ValueError(f"--init-from: no checkpoint at {args.init_from}")
+    if args.denoiser_from is not None and not args.denoiser_from.is_file():
+        raise ValueError(f"--denoiser-from: no checkpoint at {args.denoiser_from}")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     cache = build_cache(
@@ -141,6 +151,7 @@ def run(args: argparse.Namespace) -> int:
         loop=loop,
         init_from=args.init_from,
         init_parts=init_parts,  # checked above
+        denoiser_from=args.denoiser_from,
     )
     for kind, path in result.checkpoints.items():
         print(f"{kind}: {path}")

@@ -91,6 +91,8 @@ def test_cli_rejects_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "--steps must be positive" in capsys.readouterr().err
     assert main([*argv, "--config", "huge"]) == 2
     assert "unknown config" in capsys.readouterr().err
+    assert main([*argv, "--denoiser-from", str(tmp_path / "none.pt")]) == 2
+    assert "--denoiser-from: no checkpoint" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -156,6 +158,40 @@ def test_init_from_copies_pae_and_prior_for_an_ablation(
         train(
             "denoiser", data, no_pae, tmp_path / "bad", steps=1, loop=QUIET, log=lambda m: None,
             init_from=full / "s2fusion.pt",
+        )  # fmt: skip
+
+
+def test_denoiser_from_starts_the_denoiser_from_the_baselines_transformer(
+    data: WindowDataset, tmp_path: Path
+) -> None:
+    # lr 0: the weights stay as the warm start left them, so the copy itself is checked.
+    cfg = with_overrides(get_config("tiny"), ["train.lr=0.0"])
+    base_dir, run = tmp_path / "base", tmp_path / "run"
+    train("baseline", data, cfg, base_dir, steps=2, loop=QUIET, log=lambda m: None)
+    train("pae", data, cfg, run, steps=1, loop=QUIET, log=lambda m: None)
+    logs: list[str] = []
+    train(
+        "denoiser", data, cfg, run, steps=2, loop=QUIET, log=logs.append, resume=True,
+        denoiser_from=base_dir / "baseline.pt",
+    )  # fmt: skip
+    model, meta = load_checkpoint(run / "s2fusion.pt")
+    base, _ = load_checkpoint(base_dir / "baseline.pt")
+    assert isinstance(model, S2Fusion)
+    for name, value in base.encoder.state_dict().items():
+        assert torch.equal(model.denoiser.encoder.state_dict()[name], value), name
+    assert meta["meta"]["denoiser_from"]["steps"] == 2
+    assert any("starts from the baseline" in m for m in logs)
+    # A denoiser that has trained keeps its weights on resume; a non-baseline source is refused.
+    logs.clear()
+    train(
+        "denoiser", data, cfg, run, steps=3, loop=QUIET, log=logs.append, resume=True,
+        denoiser_from=base_dir / "baseline.pt",
+    )  # fmt: skip
+    assert not any("starts from the baseline" in m for m in logs)
+    with pytest.raises(ValueError, match="not a baseline checkpoint"):
+        train(
+            "denoiser", data, cfg, tmp_path / "bad", steps=1, loop=QUIET, log=lambda m: None,
+            denoiser_from=run / "s2fusion.pt",
         )  # fmt: skip
 
 
