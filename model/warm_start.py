@@ -8,7 +8,9 @@ motion x_t (the prior's sample at inference), the PAE features and the scene tok
 The copy is exact where the two networks share a role: the frame embedding's tracker-signal
 columns (re-expressed for the denoiser's feature statistics), the transformer stack and the
 output layer. The columns for x_t and the PAE features start at zero, and so do the last layers
-of the timestep and scene tokens, so that the new inputs start with no effect on the frames.
+of the timestep and scene tokens, so that changes in the new inputs start with no effect on
+the output. The two extra tokens still take attention, so the copy is not exactly the baseline's
+function (on the shipped pair it starts 5 mm behind it; docs/training.md).
 """
 
 from __future__ import annotations
