@@ -1,29 +1,57 @@
-"""Service latency: a REAL server on loopback, N sessions (1, 2, 4, 8) each replaying the demo
-recording at device rate (90 Hz, with pacing jitter) through a fake HID hub read by the real HID
-driver, one binary subscriber per session, at the server's default sampler settings unless
---stride/--steps/--guidance say otherwise.
+"""Service latency and accuracy under load: REAL servers on loopback, N sessions each.
 
-Per stage (from each frame's timestamps): assemble (t_capture → t_assembled), queue (→ model
-start: the worker takes the session's frames), model (→ model end: features, scene, prior,
-denoiser, publishing), publish (→ t_publish, the send); end to end t_capture → t_publish and →
-client receive. Median and p99 in ms; frames dropped (model backlog + subscriber queues), frames
-received per session per second, frames per model window; server CPU use (cores busy, from
-/proc) and the worker's busy share; the load average after each level. Levels: every session
-count at every stride. Prints one JSON object.
+Each level starts N sessions on a real `s2stream serve` (a subprocess), each replaying its own
+recording (`bench.latency_inputs`: distinct mocap clips with ground truth, or the demo recording at
+distinct offsets when ../shared/data is absent) at device rate through a fake HID hub read by the
+real HID driver (`replay+hid:`, looped, 3 ms pacing jitter, seeded per session), started at random
+moments a fraction of a frame and more apart, one binary subscriber each (world positions). After
+a warm-up, `--seconds` are measured. Per level:
 
-    .venv/bin/python bench/latency.py [--sessions 1,2,4,8] [--strides 1,2,5,10] [--steps K]
-        [--guidance on|off] [--torch-threads T] [--seconds 12] [--warmup 4]
+- latency (p50/p90/p99/max, ms) from each frame's timestamps: assemble (t_capture → assembled),
+  queue (→ model start), model (→ model end), publish (→ t_publish), end to end to t_publish and
+  to the client's receipt;
+- frames dropped for every cause: model backlog, subscriber queues and the gaps in `seq` the
+  clients saw, assembler drops and invalid frames (the session object's counters, all of whose
+  growth is also listed), grid frames missing from the streams, held frames;
+- frames per second per session (min and mean), the frames' `stride` and `adaptive_stride` flag,
+  the session objects' `stride_effective` and the `s2stream_session_stride` gauge, sampled;
+- CPU: the whole server's cores busy, the `model-worker*` threads' (per-thread /proc), the
+  busiest threads, the worker's busy share where /v1/status has it;
+- session states (final, events seen, samples not live), HTTP 503 refusals (admission control:
+  the level then reports how many sessions ran);
+- accuracy: MPJPE (mm, 22 joints, world positions) of every stream against its input's ground
+  truth, past each stream's first window (cold start), frames paired with the moment of the input
+  they show (`bench.latency_pairing`: the grid point from t_capture, the server's clock mapping
+  from a two-second recording made during the warm-up; held frames are not paired, and the error
+  of the tracked head and wrists, which follow the trackers, shows whether the pairing holds);
+  and against the REFERENCE, one unloaded session at stride 1 over the same input on the old
+  path: ΔMPJPE (%) over the moments both have, and the mean joint distance to the reference at
+  the same moment;
+- the load average before and after (each level and the run) and the command line.
+
+`--baseline-source DIR` runs a second server from another source tree (e.g. `git worktree add
+/tmp/base a659f9b`) with this virtual environment: the references (one per input) and
+`--baseline-levels` there; without it the references run on the new server. `--server-env
+KEY=VALUE` settings go to the new server only (an older server refuses keys it does not know).
+One JSON object (`"new"`, `"baseline"`, `"reference"`, `"comparison"`) on stdout or `--out`;
+progress on stderr.
+
+    # development (one server, two levels and two references: under a minute and a half):
+    .venv/bin/python bench/latency.py --seconds 8 --sessions 1,2
+    # the closing run (both paths, every level, 60 s each, the 8 references: about 15 minutes):
+    git worktree add /tmp/base a659f9b
+    .venv/bin/python bench/latency.py --sessions 1,2,4,8 --baseline-source /tmp/base \\
+        --out bench/results/latency.json
 """
 
 from __future__ import annotations
 
 import argparse
-import asyncio
-import contextlib
+import dataclasses
+import hashlib
 import json
 import os
-import socket
-import subprocess
+import shutil
 import sys
 import tempfile
 import time
@@ -33,124 +61,315 @@ from typing import Any
 
 import numpy as np
 
-from service.client import PoseStream, RestClient
+if __package__ in (None, ""):  # run as `python bench/latency.py`: make `bench.*` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.latency_inputs import BenchInput, make_inputs
+from bench.latency_level import LevelRun, Player, Timing, run_level
+from bench.latency_report import Paired, accuracy, level_figures
+from bench.latency_server import Server, ServerSpec
 
 REPO = Path(__file__).resolve().parents[1]
-RECORDING = REPO / "assets" / "demo.mcap"
-MAIN = "import sys; from service.cli import main; sys.exit(main(sys.argv[1:]))"
-CLK_TCK = os.sysconf("SC_CLK_TCK")
+FPS = 30  # the model's frame grid
+REFERENCE_SAMPLER = {"stride": 1}
+PAIRING = (
+    "frame → grid point from t_capture (last grid time before it, capped by the next frame's); "
+    "grid point → device time by the server's clock offsets, read from a 2 s server-side "
+    "recording of each session during the warm-up; device time → pass of the looped replay → "
+    "the recording's moment; ground truth and reference linearly interpolated at that moment"
+)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
-
-
-def _stats(values: list[float]) -> dict[str, float]:
-    if not values:
-        return {"median": float("nan"), "p99": float("nan")}
-    a = np.asarray(values)
-    return {"median": round(float(np.median(a)), 2), "p99": round(float(np.percentile(a, 99)), 2)}
-
-
-async def _subscribe(url: str, stop_at: float, warm_until: float) -> dict[str, list[float]]:
-    out: dict[str, list[float]] = {
-        k: [] for k in ("assemble", "queue", "model", "publish", "total", "delivered")
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.warmup < args.probe_seconds + 2.5:
+        parser.error("--warmup must leave 2.5 s besides --probe-seconds (clock settling, stop)")
+    if args.baseline_source and not (args.baseline_source / "service").is_dir():
+        parser.error(f"--baseline-source: {args.baseline_source} is not a source tree")
+    head = {
+        "bench": "service_latency",
+        "command": " ".join(["bench/latency.py", *(sys.argv[1:] if argv is None else argv)]),
+        "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "cpu_count": os.cpu_count(),
+        "loadavg_before": [round(x, 2) for x in os.getloadavg()],
     }
-    out["seqs"] = []
-    async with PoseStream(url, format="binary", reconnect=False) as stream:
-        with contextlib.suppress(TimeoutError):
-            async with asyncio.timeout(stop_at - time.monotonic()):
-                await _receive(stream, warm_until, out)
-    return out
+    t_run = time.monotonic()
+    tmp = Path(tempfile.mkdtemp(prefix="s2bench-latency-"))
+    try:
+        result = head | _run(args, tmp)
+    finally:
+        if not args.keep:
+            shutil.rmtree(tmp, ignore_errors=True)
+    result.update(
+        duration_s=round(time.monotonic() - t_run, 1),
+        loadavg_after=[round(x, 2) for x in os.getloadavg()],
+    )
+    text = json.dumps(result, indent=1)
+    if args.out:
+        args.out.write_text(text + "\n")
+        _log(f"wrote {args.out}")
+    else:
+        print(text)
+    return 0
 
 
-async def _receive(stream: PoseStream, warm_until: float, out: dict[str, list[float]]) -> None:
-    async for f in stream:
-        now = time.monotonic_ns()
-        if time.monotonic() < warm_until:
-            continue
-        out["assemble"].append((f.t_assembled_ns - f.t_capture_ns) / 1e6)
-        out["queue"].append((f.t_model_start_ns - f.t_assembled_ns) / 1e6)
-        out["model"].append((f.t_model_end_ns - f.t_model_start_ns) / 1e6)
-        out["publish"].append((f.t_publish_ns - f.t_model_end_ns) / 1e6)
-        out["total"].append((f.t_publish_ns - f.t_capture_ns) / 1e6)
-        out["delivered"].append((now - f.t_capture_ns) / 1e6)
-        out["seqs"].append(float(f.seq))
-
-
-def _run_level(
-    rest: RestClient, pid: int, n: int, seconds: float, warmup: float, sampler: dict[str, Any]
-) -> dict[str, Any]:
-    busy0 = rest.request("GET", "/v1/status")["worker"]["busy_s"]
-    ids = [
-        rest.create_session(
-            {
-                "source": f"replay+hid:{RECORDING}?loop=1&jitter_ms=3&seed={i}",
-                "scene": "simple_room",
-                "sampler": sampler,
-            }
-        )["id"]
-        for i in range(n)
-    ]
-    t_start = time.monotonic()
-    warm_until = t_start + warmup
-    stop_at = warm_until + seconds
-
-    async def main() -> list[dict[str, list[float]]]:
-        subs = [_subscribe(rest.ws_url(sid), stop_at, warm_until) for sid in ids]
-        return await asyncio.gather(*subs)
-
-    cpu: list[tuple[float, float]] = []  # (wall, server cpu seconds) at warm-up end and stop
-
-    async def with_cpu() -> list[dict[str, list[float]]]:
-        task = asyncio.ensure_future(main())
-        for t in (warm_until, stop_at):
-            await asyncio.sleep(max(0.0, t - time.monotonic()))
-            cpu.append((time.monotonic(), _cpu_s(pid)))
-        return await task
-
-    results = asyncio.run(with_cpu())
-    (w0, c0), (w1, c1) = cpu
-    infos = [rest.session(sid) for sid in ids]
-    status = rest.request("GET", "/v1/status")
-    t_end = time.monotonic()
-    for sid in ids:
-        rest.delete_session(sid)
-    merged = {k: [v for r in results for v in r[k]] for k in results[0] if k != "seqs"}
-    received = [len(r["seqs"]) for r in results]
-    gaps = sum(int(np.sum(np.diff(r["seqs"]) - 1)) for r in results if len(r["seqs"]) > 1)
-    published = sum(i["frames"]["published"] for i in infos)
-    windows = sum(i["frames"]["model_windows"] for i in infos)
+def _run(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+    checkpoint = _checkpoint(args.checkpoint, tmp)
+    n_inputs = max([*args.sessions, *(args.baseline_levels or [])])
+    _log(f"making {n_inputs} inputs under {tmp}")
+    kind, inputs = make_inputs(
+        tmp / "inputs", n_inputs, max_clip_s=args.max_clip_s, clips=args.clips
+    )
+    _log(kind)
+    timing = Timing(args.warmup, args.seconds, args.probe_seconds, args.stagger_frames)
+    ctx = _Context(args, tmp, checkpoint, inputs, timing, np.random.default_rng(args.seed))
+    new = ServerSpec("new", REPO, dict(args.server_env))
+    base = ServerSpec("baseline", args.baseline_source) if args.baseline_source else None
+    ref_spec = None if args.no_reference else (base or new)
+    sections: dict[str, Any] = {}
+    for spec, levels in ((new, args.sessions), (base, args.baseline_levels or args.sessions)):
+        if spec is not None:
+            sections[spec.label] = ctx.section(spec, levels, references=spec is ref_spec)
+    for sec in sections.values():
+        for level in sec["levels"]:
+            level["accuracy"] = accuracy(level.pop("_paired"), ctx.refs, FPS)
+            _log(f"{level['label']}: {_line(level)}")
+    for r in ctx.ref_runs:
+        ref = ctx.refs.get(r["input"])
+        r["accuracy"] = None if ref is None else accuracy([ref], {}, FPS)
     return {
-        "sessions": n,
-        "sampler": infos[0]["sampler"],
-        "latency_ms": {k: _stats(v) for k, v in merged.items()},
-        "frames_received_per_session_per_s": round(float(np.mean(received)) / seconds, 2),
-        "frames_assembled_per_session": round(
-            float(np.mean([i["frames"]["assembled"] for i in infos])), 1
-        ),
-        "frames_missing_in_streams": gaps,
-        "dropped_model_backlog": sum(i["frames"]["dropped_backlog"] for i in infos),
-        "dropped_subscriber_queues": sum(i["frames"]["dropped_subscribers"] for i in infos),
-        "batched_windows": sum(i["frames"]["batched_windows"] for i in infos),
-        "model_windows": sum(i["frames"]["model_windows"] for i in infos),
-        "source_errors": sum(sum(i["source"]["errors"].values()) for i in infos),
-        "session_states": sorted(i["state"] for i in infos),
-        "stream_resets": sum(i["frames"]["resets"] for i in infos),
-        "frames_invalid": sum(i["frames"]["invalid"] for i in infos),
-        "frames_per_model_window": round(published / max(windows, 1), 2),
-        "server_cpu_cores": round((c1 - c0) / (w1 - w0), 2),
-        "worker_busy_share": round((status["worker"]["busy_s"] - busy0) / (t_end - t_start), 3),
-        "worker_forward_passes_total": status["worker"]["forward_passes"],
-        "loadavg_after": [round(x, 2) for x in os.getloadavg()],
+        "settings": {
+            "seconds_per_level": args.seconds,
+            "warmup_s": args.warmup,
+            "probe_s": args.probe_seconds,
+            "stagger_frames": args.stagger_frames,
+            "seed": args.seed,
+            "scene": args.scene,
+            "sampler_requested": ctx.sampler,
+            "player": f"replay+hid:FILE?loop=1&jitter_ms={args.jitter_ms:g}&seed=<session index>",
+        },
+        "model": {"checkpoint": str(args.checkpoint), "sha256": _sha256(checkpoint)},
+        "inputs": {"kind": kind, "items": [_describe(i) for i in _distinct(inputs)]},
+        "pairing": PAIRING,
+        "new": sections.get("new"),
+        "baseline": sections.get("baseline"),
+        "reference": None
+        if ref_spec is None
+        else {"server": ref_spec.label, "sampler": REFERENCE_SAMPLER, "runs": ctx.ref_runs},
+        "comparison": _comparison(sections),
     }
+
+
+class _Context:
+    """What every level of the run shares: settings, inputs, the temporary folder, references."""
+
+    def __init__(
+        self,
+        args: argparse.Namespace,
+        tmp: Path,
+        checkpoint: Path | None,
+        inputs: list[BenchInput],
+        timing: Timing,
+        rng: np.random.Generator,
+    ) -> None:
+        self.args, self.tmp, self.checkpoint, self.inputs = args, tmp, checkpoint, inputs
+        self.timing, self.rng = timing, rng
+        self.player = Player(args.jitter_ms)
+        self.sampler = _sampler(args)
+        self.refs: dict[str, Paired] = {}  # input name → its reference stream
+        self.ref_runs: list[dict[str, Any]] = []
+
+    def section(self, spec: ServerSpec, levels: list[int], *, references: bool) -> dict[str, Any]:
+        """One server's run: the references first if it holds them, then its levels."""
+        with self.server(spec) as srv:
+            status = srv.status()
+            if references:
+                for inp in _distinct(self.inputs):
+                    one = [(inp, self.inputs.index(inp))]
+                    fig, paired = self.level(srv, one, REFERENCE_SAMPLER, self.ref_seconds(inp))
+                    if paired:
+                        self.refs[inp.name] = paired[0]
+                    self.ref_runs.append({"input": inp.name, **_short(fig)})
+            runs = []
+            for n in levels:
+                sessions = list(zip(self.inputs[:n], range(n), strict=True))
+                fig, paired = self.level(srv, sessions, self.sampler, self.args.seconds)
+                runs.append({**fig, "_paired": paired})
+        return {
+            "source": str(spec.source),
+            "server_env": spec.env,
+            "model": status.get("model"),
+            "untrained": status.get("untrained"),
+            "levels": runs,
+        }
+
+    def ref_seconds(self, inp: BenchInput) -> float:
+        """Long enough to hold every moment the levels' streams show: one pass, or a level."""
+        return float(min(self.args.seconds + 4.0, inp.pass_s + 2.0))
+
+    def server(self, spec: ServerSpec) -> Server:
+        _log(f"starting the {spec.label} server from {spec.source}")
+        return Server(
+            spec, checkpoint=self.checkpoint, data_dir=self.tmp, log=self.tmp / f"{spec.label}.log"
+        )
+
+    def level(
+        self,
+        srv: Server,
+        sessions: list[tuple[BenchInput, int]],
+        sampler: dict[str, Any],
+        seconds: float,
+    ) -> tuple[dict[str, Any], list[Paired]]:
+        """One level: a session per (input, player seed)."""
+        n = len(sessions)
+        label = f"{srv.spec.label} {n} session{'s' if n > 1 else ''}"
+        if sampler is REFERENCE_SAMPLER:
+            label = f"{srv.spec.label} reference {sessions[0][0].name}"
+        _log(f"{label}: running {seconds:.1f} s after a {self.timing.warmup_s:g} s warm-up")
+        run: LevelRun = run_level(
+            srv, label, sessions, sampler=sampler, scene=self.args.scene, player=self.player,
+            timing=dataclasses.replace(self.timing, seconds=seconds), rng=self.rng,
+        )  # fmt: skip
+        model = srv.status().get("model") or {}
+        fig, paired = level_figures(
+            run, fps=FPS, window=int(model.get("window", 120)), recordings=self.tmp / "recordings"
+        )
+        _log(f"{label}: {_line(fig)}")
+        return fig, paired
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--sessions", type=_int_list, default=[1, 2, 4, 8], help="levels, e.g. 1,2,4,8")
+    p.add_argument("--seconds", type=_positive, default=60.0, help="measured per level")
+    p.add_argument("--warmup", type=_positive, default=6.0, help="before measuring (≥ 4.5)")
+    p.add_argument("--probe-seconds", type=_positive, default=2.0, help="clock probe recording")
+    p.add_argument(
+        "--stagger-frames", type=float, default=6.0, help="most frame periods between starts"
+    )
+    p.add_argument("--seed", type=int, default=0, help="start staggering")
+    p.add_argument("--baseline-source", type=Path, default=None, help="source tree of the old path")
+    p.add_argument(
+        "--baseline-levels", type=_int_list, default=None, help="default: the --sessions levels"
+    )
+    p.add_argument("--no-reference", action="store_true", help="skip the reference runs")
+    p.add_argument(
+        "--server-env",
+        type=_setting,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a setting of the NEW server only (e.g. model_workers=2), repeatable",
+    )
+    p.add_argument("--stride", type=int, default=None, help="sampler stride (default: server's)")
+    p.add_argument("--steps", type=int, default=None, help="sampler steps (default: server's)")
+    p.add_argument("--guidance", choices=("on", "off"), default=None, help="default: server's")
+    p.add_argument("--jitter-ms", type=float, default=3.0, help="replay pacing jitter")
+    p.add_argument("--scene", default="simple_room")
+    p.add_argument("--max-clip-s", type=_positive, default=12.0, help="mocap clips cut to this")
+    p.add_argument(
+        "--clips",
+        type=_existing,
+        nargs="+",
+        default=None,
+        metavar="FILE",
+        help="mocap files (BVH, AMC beside its ASF) instead of the CMU subject 02 clips",
+    )
+    p.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=REPO / "checkpoints" / "s2fusion.pt",
+        help="model of both servers (copied first); 'untrained' for random weights",
+    )
+    p.add_argument("--out", type=Path, default=None, help="write the JSON here (else stdout)")
+    p.add_argument("--keep", action="store_true", help="keep the temporary folder (logs, probes)")
+    return p
+
+
+def _checkpoint(path: Path, tmp: Path) -> Path | None:
+    """A private copy, so both servers load the same bytes whatever happens to the original."""
+    if str(path) == "untrained":
+        return None
+    if not path.is_file():
+        raise SystemExit(f"--checkpoint: no file at {path} (or pass 'untrained')")
+    copy = tmp / "model" / path.name
+    copy.parent.mkdir(parents=True)
+    shutil.copy2(path, copy)
+    return copy
+
+
+def _sha256(path: Path | None) -> str | None:
+    return None if path is None else hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _sampler(args: argparse.Namespace) -> dict[str, Any]:
+    sampler: dict[str, Any] = {}
+    if args.stride is not None:
+        sampler["stride"] = args.stride
+    if args.steps is not None:
+        sampler["steps"] = args.steps
+    if args.guidance is not None:
+        sampler["guidance"] = args.guidance == "on"
+    return sampler
+
+
+def _distinct(inputs: list[BenchInput]) -> list[BenchInput]:
+    seen: dict[str, BenchInput] = {}
+    for i in inputs:
+        seen.setdefault(i.name, i)
+    return list(seen.values())
+
+
+def _describe(i: BenchInput) -> dict[str, Any]:
+    gt = 0 if i.truth is None else len(i.truth.pose_ns)
+    return {
+        "name": i.name,
+        "origin": i.origin,
+        "pass_s": round(i.pass_s, 3),
+        "ground_truth_frames": gt,
+    }
+
+
+def _short(fig: dict[str, Any]) -> dict[str, Any]:
+    keys = ("label", "measured_s", "latency_ms", "frames_per_s_per_session", "dropped", "states")
+    return {k: fig[k] for k in keys} | {"session": fig["sessions"][0] if fig["sessions"] else None}
+
+
+def _line(level: dict[str, Any]) -> str:
+    lat = level["latency_ms"]["end_to_end_publish"]
+    acc = level.get("accuracy") or {}
+    return (
+        f"{level['sessions_ran']}/{level['sessions_requested']} sessions, end to end p50 "
+        f"{lat['p50']} p99 {lat['p99']} ms, min fps {level['frames_per_s_per_session']['min']}, "
+        f"server {level['cpu']['server_cores']} cores, load {level['loadavg_after'][0]}"
+        + (f", MPJPE {acc.get('mpjpe_mm')} mm, Δ {acc.get('delta_mpjpe_pct')} %" if acc else "")
+    )
+
+
+def _comparison(sections: dict[str, Any]) -> list[dict[str, Any]]:
+    rows: dict[int, dict[str, Any]] = {}
+    for label, sec in sections.items():
+        for lv in sec["levels"]:
+            lat, acc = lv["latency_ms"], lv["accuracy"]
+            rows.setdefault(lv["sessions_requested"], {"sessions": lv["sessions_requested"]})[
+                label
+            ] = {
+                "sessions_ran": lv["sessions_ran"],
+                "end_to_end_publish_ms": {k: lat["end_to_end_publish"][k] for k in ("p50", "p99")},
+                "end_to_end_receive_ms": {k: lat["end_to_end_receive"][k] for k in ("p50", "p99")},
+                "min_fps": lv["frames_per_s_per_session"]["min"],
+                "dropped_model_backlog": lv["dropped"]["model_backlog"],
+                "sessions_paired": acc["sessions_paired"],
+                "mpjpe_mm": acc["mpjpe_mm"],
+                "tracked_joints_mm": acc["tracked_joints_mm"],
+                "delta_mpjpe_pct": acc["delta_mpjpe_pct"],
+                "to_reference_mm": acc["to_reference_mm"],
+                "server_cores": lv["cpu"]["server_cores"],
+            }
+    return [rows[k] for k in sorted(rows)]
 
 
 def _int_list(text: str) -> list[int]:
@@ -163,112 +382,32 @@ def _int_list(text: str) -> list[int]:
     return values
 
 
-def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--sessions", type=_int_list, default=[1, 2, 4, 8], help="e.g. 1,2,4,8")
-    p.add_argument(
-        "--strides", type=_int_list, default=None, help="e.g. 1,2,5,10 (default: the server's)"
-    )
-    p.add_argument("--stride", type=int, default=None, help="one stride (same as --strides N)")
-    p.add_argument(
-        "--steps", type=int, default=None, help="sampler K steps (default: the server's)"
-    )
-    p.add_argument("--guidance", choices=("on", "off"), default=None, help="default: the server's")
-    p.add_argument("--no-guidance", action="store_true", help="same as --guidance off")
-    p.add_argument("--max-batch", type=int, default=None, help="server max_batch (default 4)")
-    p.add_argument(
-        "--torch-threads",
-        type=int,
-        default=None,
-        help="model worker torch threads (S2STREAM_MODEL_THREADS; default: the service's, 1)",
-    )
-    p.add_argument(
-        "--checkpoint",
-        type=Path,
-        default=None,
-        help="model (default: the shipped checkpoints/s2fusion.pt; random weights without one)",
-    )
-    p.add_argument("--seconds", type=float, default=12.0)
-    p.add_argument("--warmup", type=float, default=4.0)
-    args = p.parse_args()
-    sampler: dict[str, Any] = {}
-    if args.guidance is not None or args.no_guidance:
-        sampler["guidance"] = args.guidance == "on" and not args.no_guidance
-    if args.steps is not None:
-        sampler["steps"] = args.steps
-    strides: list[int | None] = list(args.strides or [])
-    if args.stride is not None:
-        strides.append(args.stride)
-    port = _free_port()
-    tmp = Path(tempfile.mkdtemp(prefix="s2bench-"))
-    env = dict(os.environ, S2STREAM_DATA_DIR=str(tmp), S2STREAM_MAX_SESSIONS="16")
-    if args.max_batch is not None:
-        env["S2STREAM_MAX_BATCH"] = str(args.max_batch)
-    if args.torch_threads is not None:  # the worker sets it in its own thread at start
-        env["S2STREAM_MODEL_THREADS"] = str(args.torch_threads)
-    ckpt = args.checkpoint or REPO / "checkpoints" / "s2fusion.pt"
-    if args.checkpoint is not None and not ckpt.is_file():
-        raise SystemExit(f"--checkpoint: no file at {ckpt}")
-    model = ["--checkpoint", str(ckpt)] if ckpt.is_file() else ["--untrained"]
-    proc = subprocess.Popen(
-        [sys.executable, "-c", MAIN, "serve", *model, "--port", str(port)],
-        cwd=REPO,
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    rest = RestClient(f"http://127.0.0.1:{port}")
-    load_before = os.getloadavg()
+def _positive(text: str) -> float:
     try:
-        _wait_healthy(rest, proc)
-        status = rest.request("GET", "/v1/status")
-        levels = [
-            _run_level(rest, proc.pid, n, args.seconds, args.warmup, _with_stride(sampler, stride))
-            for stride in strides or [None]
-            for n in args.sessions
-        ]
-    finally:
-        proc.terminate()
-        proc.wait(timeout=30)
-    print(
-        json.dumps(
-            {
-                "bench": "service_latency",
-                "model": status["model"],
-                "untrained": status["untrained"],
-                "input": "demo.mcap via replay+hid (fake HID hub, real HID driver), 90 Hz, "
-                "jitter 3 ms",
-                "sampler_requested": sampler,
-                "strides": strides or "server default",
-                "torch_threads": args.torch_threads or "service default (1)",
-                "max_batch": args.max_batch or 4,
-                "seconds_per_level": args.seconds,
-                "cpu_count": os.cpu_count(),
-                "loadavg_before": [round(x, 2) for x in load_before],
-                "loadavg_after": [round(x, 2) for x in os.getloadavg()],
-                "command": " ".join(["bench/latency.py", *sys.argv[1:]]),
-                "levels": levels,
-            },
-            indent=1,
-        )
-    )
-    return 0
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
 
 
-def _with_stride(sampler: dict[str, Any], stride: int | None) -> dict[str, Any]:
-    return sampler if stride is None else {**sampler, "stride": stride}
+def _existing(text: str) -> Path:
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"no file {text}")
+    return path
 
 
-def _wait_healthy(rest: RestClient, proc: subprocess.Popen[bytes]) -> None:
-    deadline = time.monotonic() + 120
-    while True:
-        try:
-            rest.request("GET", "/healthz")
-            return
-        except OSError:
-            if time.monotonic() > deadline or proc.poll() is not None:
-                raise RuntimeError("server did not start") from None
-            time.sleep(0.1)
+def _setting(text: str) -> tuple[str, str]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    return f"S2STREAM_{key.strip().upper()}", value
+
+
+def _log(msg: str) -> None:
+    print(f"[latency] {msg}", file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":

@@ -52,7 +52,7 @@ IO_TIMEOUT_S = 10.0  # every socket or HTTP step
 START_TIMEOUT_S = 180.0  # model load and warm-up
 RSS_EVERY_S = 30.0
 FAULTS = ("clock_restart", "roaming", "flood", "malformed", "slow_subscriber")
-SEQ = struct.Struct("<Q")  # S2P1 frame: seq at offset 8
+SEQ = struct.Struct("<Q")  # S2P1/S2P2 frame: seq at offset 8
 TRACKERS = 3  # poses per ingest message; the source counts drops per pose
 NOT_DROPS = ("disconnect", "io")  # source error kinds that are not lost samples
 # Subscriber sockets buffer little, so a reader that stops pushes back on the server quickly

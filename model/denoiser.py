@@ -27,6 +27,21 @@ class Denoiser(nn.Module):
         )
         self.out = nn.Linear(d, MOTION_DIM)
 
+    def tokens(
+        self, x_t: Tensor, t: Tensor, cond: Tensor, scene_feature: Tensor | None
+    ) -> tuple[Tensor, int]:
+        """The encoder's input (B, n_extra + N, d): timestep token, scene token (when built
+        with one), then the frame tokens; and n_extra."""
+        n = x_t.shape[1]
+        frames = self.frame_in(torch.cat([x_t, cond], dim=-1))
+        frames = frames + frame_positions(n, self.d_model, frames.device)
+        tokens = [self.time_mlp(sinusoidal(t, self.d_model))[:, None, :]]
+        if self.scene_in is not None:
+            if scene_feature is None:
+                raise ValueError("this denoiser was built with a scene token: pass scene_feature")
+            tokens.append(self.scene_in(scene_feature)[:, None, :])
+        return torch.cat([*tokens, frames], dim=1), len(tokens)
+
     def forward(
         self,
         x_t: Tensor,
@@ -42,16 +57,8 @@ class Denoiser(nn.Module):
         the sampler's cold-start padding). start > 0 (inference): frames before it are left zero,
         only later ones computed.
         """
-        b, n, _ = x_t.shape
-        frames = self.frame_in(torch.cat([x_t, cond], dim=-1))
-        frames = frames + frame_positions(n, self.d_model, frames.device)
-        tokens = [self.time_mlp(sinusoidal(t, self.d_model))[:, None, :]]
-        if self.scene_in is not None:
-            if scene_feature is None:
-                raise ValueError("this denoiser was built with a scene token: pass scene_feature")
-            tokens.append(self.scene_in(scene_feature)[:, None, :])
-        n_extra = len(tokens)
-        seq = torch.cat([*tokens, frames], dim=1)
+        b = x_t.shape[0]
+        seq, n_extra = self.tokens(x_t, t, cond, scene_feature)
         pad = None
         if mask is not None:
             pad = torch.cat([mask.new_ones(b, n_extra), mask], dim=1).logical_not()

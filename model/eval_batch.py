@@ -5,7 +5,7 @@
 on the model. `run_batched` drives one `StreamingSampler` per clip exactly as `run_offline` does
 (push frame by frame, run a window whenever `stride` frames are pending, flush at the end), but
 steps up to `batch` clips together and puts their due windows through ONE `sample_batch` call,
-as the service's worker does. Every clip keeps its own sampler and generator, so its frames are
+as the service's worker does. Every clip keeps its own sampler and seed, so its frames are
 the ones `run_offline` gives it alone (up to the rounding of batched matrix products).
 """
 
@@ -21,6 +21,7 @@ from model.config import S2FusionConfig
 from model.sampler import (
     OfflineResult,
     PoseFrame,
+    SceneFeatureCache,
     StreamingSampler,
     WindowModel,
     WindowRequest,
@@ -168,6 +169,7 @@ def run_batched(
     if batch < 1:
         raise ValueError(f"batch must be >= 1, got {batch}")
     results: list[OfflineResult | None] = [None] * len(jobs)
+    cache = SceneFeatureCache(capacity=2 * batch)  # each clip's current crop, as `push` keeps it
     waiting = list(range(len(jobs)))[::-1]
     lanes: list[_Lane] = []
     while waiting or lanes:
@@ -175,7 +177,7 @@ def run_batched(
             i = waiting.pop()
             lanes.append(_Lane(i, jobs[i], _sampler(model, jobs[i], settings, seed)))
         due = [(lane, req) for lane in lanes if (req := _advance(lane)) is not None]
-        motions = sample_batch([req for _, req in due])
+        motions = sample_batch(model, [req for _, req in due], scene_cache=cache)
         for (lane, req), motion in zip(due, motions, strict=True):
             chunk = lane.sampler.finish(req, motion)
             if lane.frames:

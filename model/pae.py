@@ -32,6 +32,8 @@ class PhaseParams:
 class PeriodicAutoencoder(nn.Module):
     freqs: Tensor
     time: Tensor
+    dft_cos: Tensor
+    dft_sin: Tensor
 
     def __init__(self, cfg: PaeConfig, window: int, fps: float, in_dim: int = FEATURE_DIM) -> None:
         super().__init__()
@@ -55,6 +57,13 @@ class PeriodicAutoencoder(nn.Module):
         t = (torch.arange(window, dtype=torch.float32) - (window - 1) / 2) / fps  # seconds, centred
         self.register_buffer("freqs", freqs, persistent=False)
         self.register_buffer("time", t, persistent=False)
+        # The rFFT's bins as two real matrices (N, N//2 + 1), for graph runtimes (ONNX has no
+        # complex values); same numbers up to float rounding.
+        k = torch.arange(window // 2 + 1, dtype=torch.float64)
+        n = torch.arange(window, dtype=torch.float64)
+        angle = 2.0 * math.pi * n[:, None] * k[None] / window
+        self.register_buffer("dft_cos", torch.cos(angle).float(), persistent=False)
+        self.register_buffer("dft_sin", torch.sin(angle).float(), persistent=False)
 
     def _check(self, signal: Tensor) -> None:
         if signal.dim() != 3 or signal.shape[1] != self.window:
@@ -62,16 +71,24 @@ class PeriodicAutoencoder(nn.Module):
                 f"PAE expects (B, {self.window}, C) signals, got {tuple(signal.shape)}"
             )
 
-    def params(self, signal: Tensor) -> PhaseParams:
-        """Periodic parameters of a signal (B, N, C)."""
+    def _spectrum(self, curves: Tensor, real_dft: bool) -> tuple[Tensor, Tensor]:
+        """Power of the non-DC bins (B, h, N//2) and the DC term (B, h) of curves (B, h, N):
+        by torch's rFFT, or with real_dft by two matrix products (exportable to ONNX)."""
+        if not real_dft:
+            spec = torch.fft.rfft(curves, dim=-1)
+            return spec[..., 1:].abs().square(), spec[..., 0].real
+        real, imag = curves @ self.dft_cos, curves @ self.dft_sin
+        return real[..., 1:].square() + imag[..., 1:].square(), real[..., 0]
+
+    def params(self, signal: Tensor, *, real_dft: bool = False) -> PhaseParams:
+        """Periodic parameters of a signal (B, N, C); real_dft: see `_spectrum`."""
         self._check(signal)
         curves = self.encoder(signal.transpose(1, 2))  # (B, h, N)
-        spec = torch.fft.rfft(curves, dim=-1)
-        power = spec[..., 1:].abs().square()
+        power, dc = self._spectrum(curves, real_dft)
         total = power.sum(-1).clamp_min(1e-8)
         frequency = (power * self.freqs).sum(-1) / total
         amplitude = 2.0 * total.sqrt() / self.window
-        offset = spec[..., 0].real / self.window
+        offset = dc / self.window
         sxy = self.phase_fc(curves).reshape(-1, self.channels, 2)
         phase = torch.atan2(sxy[..., 1], sxy[..., 0]) / (2.0 * math.pi)
         return PhaseParams(amplitude, frequency, offset, phase)
@@ -88,9 +105,9 @@ class PeriodicAutoencoder(nn.Module):
     def loss(self, signal: Tensor) -> Tensor:
         return (self(signal) - signal).square().mean()
 
-    def features(self, signal: Tensor) -> Tensor:
+    def features(self, signal: Tensor, *, real_dft: bool = False) -> Tensor:
         """Periodic alignment features (B, N, h): the condition appended to the tracker signal."""
-        return self.curves(self.params(signal)).transpose(1, 2)
+        return self.curves(self.params(signal, real_dft=real_dft)).transpose(1, 2)
 
     def phase_features(self, signal: Tensor) -> Tensor:
         """[sin 2πS, cos 2πS, A] (B, 3h) for phase matching."""

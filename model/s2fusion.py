@@ -9,7 +9,7 @@ carries them. Training is in three parts, in this order: "pae", "prior", "denois
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import torch
 from torch import Tensor, nn
@@ -17,13 +17,16 @@ from torch import Tensor, nn
 from model.batch import Batch
 from model.config import FEATURE_DIM, MOTION_DIM, S2FusionConfig
 from model.denoiser import Denoiser
-from model.diffusion import Diffusion, Generators
+from model.diffusion import Diffusion, Generators, randn
 from model.guidance import HEAD_POS, make_guidance, motion_to_joints
 from model.layers import masked_mean
 from model.pae import PeriodicAutoencoder
 from model.prior import MotionPrior, kl_divergence
 from model.scene_encoder import SceneEncoder
 from model.skeleton import load_body
+
+if TYPE_CHECKING:
+    from model.runtime import WindowNets
 
 Part = Literal["pae", "prior", "denoiser"]
 PARTS: tuple[Part, ...] = ("pae", "prior", "denoiser")
@@ -219,6 +222,7 @@ class S2Fusion(nn.Module):
         steps: int | None = None,
         guidance: bool = True,
         valid: Tensor | None = None,
+        nets: WindowNets | None = None,
     ) -> Tensor:
         """Motion (B, N, 132) for a window's signal (B, N, 54), by Algorithm 1.
 
@@ -228,20 +232,37 @@ class S2Fusion(nn.Module):
         both guidance losses off whatever the config says; valid (B, N) bool: False on padding
         (the sampler's cold start), which the denoiser then does not attend, as in training. The
         prior's decoder attends it, as in training.
+
+        nets: the condition, scene encoder, prior decoder and denoiser as another runtime runs
+        them (`model.runtime.make_nets`); None: this module's own, as always. Everything else
+        (noise, inpainting, the K steps) is the same either way. Guided windows go through
+        `nets` too: the networks run without gradients (under no_grad) either way; only the
+        guidance losses need autograd (their gradient in x̂₀ goes through FK and the PAE's phase
+        features), and they always run on this module's eager torch parts.
         """
         cfg = self.cfg
         if features.dim() != 3 or features.shape[-1] != FEATURE_DIM:
             raise ValueError(f"features must be (B, N, {FEATURE_DIM}), got {tuple(features.shape)}")
-        cond, norm = self.condition(features)
+        if nets is None:
+            cond, norm = self.condition(features)
+        else:
+            with torch.no_grad():
+                cond, norm = nets.condition(features)
         loss_fn = self._guidance(features, norm, scene_points) if guidance else None
         # Known frames are overwritten at every step and in the result: without guidance (whose
         # losses read the whole window) the networks compute only frames from the first unknown.
         start = _first_unknown(known_mask) if loss_fn is None else 0
         with torch.no_grad():
             if scene_feature is None:
-                scene_feature = self.encode_scene(scene_points)
+                encode = self.encode_scene if nets is None else nets.encode_scene
+                scene_feature = encode(scene_points)
             if cfg.use_prior:
-                prior = self.prior.sample(cond, generator, start, cfg.prior.temperature)
+                tau = cfg.prior.temperature
+                if nets is None:
+                    prior = self.prior.sample(cond, generator, start, tau)
+                else:  # the same noise as MotionPrior.sample, decoded by the runtime
+                    z = randn((cond.shape[0], self.prior.latent_dim), generator).to(cond) * tau
+                    prior = nets.prior_decode(z, cond, start)
                 x_init = self.to_diffusion(prior)
                 t_start = cfg.diffusion.t_start
             else:  # ablation: plain diffusion from Gaussian noise at the last step
@@ -249,9 +270,10 @@ class S2Fusion(nn.Module):
                 t_start = cfg.diffusion.timesteps - 1
 
         fusion = cfg.diffusion.fusion_sigma
+        denoise = self.denoiser if nets is None else nets.denoise
 
         def predict(x_t: Tensor, t: Tensor) -> Tensor:
-            g = self.denoiser(x_t, t, cond, scene_feature, valid, start)
+            g = denoise(x_t, t, cond, scene_feature, valid, start)
             return self.diffusion.fuse(x_t, t, g, fusion) if fusion > 0 else g
 
         guide = None if loss_fn is None else lambda x: loss_fn(self.from_diffusion(x))

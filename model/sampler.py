@@ -8,17 +8,22 @@ publishes the newest `stride` frames. Cold start pads the window by repeating th
 (never kept nor published, and marked invalid to the model, as training marks short clips).
 `run_offline` drives the same code over a whole recording. A fixed seed gives identical output.
 
-A window run has three public steps, so that a caller (the service's model worker) can put the
-windows of several sessions through ONE forward pass: `prepare` builds a `WindowRequest` (the
-window's model inputs and what publishing needs), `sample_batch` runs the model once over any
-number of requests sharing a `batch_key`, and `finish` publishes a request's frames from its
-motion. `push` is exactly prepare → sample_batch([request]) → finish. Each request draws its noise
-from its own sampler's generator, so a window's result does not depend on what it is batched with.
+A window run has public steps, so that a caller (the service's model backend) can put the
+windows of several sessions through ONE forward pass and keep every session's state itself:
+`prepare` builds a `WindowRequest` (the window's model inputs and what publishing needs; plain
+tensors and arrays, no reference to the sampler), `sample_batch` runs the model once over any
+number of requests sharing a `batch_key`, `publish_window` turns a request's motion into the frames
+to publish (stateless), and the sampler's `commit` takes them into its state. `push` is exactly
+prepare → sample_batch → publish_window → commit. A window's noise comes from a seed derived from
+(session seed, window index) (`window_seed`), so its result depends neither on what it is batched
+with nor on which process runs it.
 """
 
 from __future__ import annotations
 
-from collections import deque
+import itertools
+import threading
+from collections import OrderedDict, deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
@@ -107,23 +112,27 @@ class BatchKey(NamedTuple):
     scene: bool  # scene points given (with guidance: the penetration needs them for every row)
 
 
-@dataclass(frozen=True, eq=False)  # identity: it holds arrays and its sampler
+@dataclass(frozen=True, eq=False)  # identity: it holds arrays
 class WindowRequest:
-    """One window's model inputs and what `finish` needs, built by `StreamingSampler.prepare`.
+    """One window's model inputs and what publishing needs, built by `StreamingSampler.prepare`.
 
-    features (1, N, 54), points (1, P, 3) in the window frame, scene_feature (the cached encoder
-    output), known (1, N, 132) with known_mask (1, N): the published frames to keep (all false at
-    cold start; both None without inpainting). head_world (n_new, 3), wrists_world (n_new, 2, 3)
-    and wrists_quat (n_new, 2, 4), times: the frames the window publishes (their trackers);
-    first_index: the index of the first of them; valid (1, N): False on cold-start padding.
+    features (1, N, 54); crop (1, P, 3): the scene crop in the window frame it was encoded in, and
+    crop_key naming it (equal keys: equal crops, so an encoded feature may be reused); points
+    (1, P, 3) the crop in THIS window's frame, for guidance only; known (1, N, 132) with known_mask
+    (1, N): the published frames to keep (all false at cold start; both None without inpainting).
+    head_world (n_new, 3), wrists_world (n_new, 2, 3) and wrists_quat (n_new, 2, 4), times: the
+    frames the window publishes (their trackers); first_index: the index of the first of them;
+    valid (1, N): False on cold-start padding; seed: this window's noise; owner: the sampler's
+    process-unique id (only that sampler may commit the result).
     """
 
-    sampler: StreamingSampler
     key: BatchKey
-    generator: torch.Generator
+    seed: int
+    owner: int
     features: Tensor
+    crop: Tensor | None
+    crop_key: tuple[int, int] | None
     points: Tensor | None
-    scene_feature: Tensor | None
     known: Tensor | None
     known_mask: Tensor | None
     frame: WindowFrame
@@ -140,6 +149,58 @@ class WindowRequest:
 
 
 @dataclass(frozen=True)
+class WindowResult:
+    """What a window publishes, world frame: local_rot (n, 22, 3, 3) joint 0 global, root (n, 3),
+    joints (n, 22, 3), rot6d (n, 132) (the sampler keeps it for inpainting), and the window's
+    whole motion (N, 132) in its own frame, for inspection."""
+
+    local_rot: np.ndarray
+    root: np.ndarray
+    joints: np.ndarray
+    rot6d: np.ndarray
+    motion: Tensor
+
+
+class SceneFeatureCache:
+    """Encoded scene crops by `crop_key` (least recently used dropped past `capacity`); a memo
+    only: a miss is encoded again, with the same result. Safe to share between threads."""
+
+    def __init__(self, capacity: int = 64) -> None:
+        self.capacity = capacity
+        self._items: OrderedDict[tuple[int, int], Tensor] = OrderedDict()
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, key: tuple[int, int]) -> Tensor | None:
+        with self._lock:
+            hit = self._items.get(key)
+            if hit is not None:
+                self._items.move_to_end(key)
+                self.hits += 1
+            else:
+                self.misses += 1
+            return hit
+
+    def put(self, key: tuple[int, int], feature: Tensor) -> None:
+        with self._lock:
+            self._items[key] = feature
+            self._items.move_to_end(key)
+            while len(self._items) > self.capacity:
+                self._items.popitem(last=False)
+
+
+_SAMPLER_IDS = itertools.count(1)  # names each sampler's crops in crop keys (process-unique)
+
+
+def window_seed(session_seed: int, window_index: int) -> int:
+    """The seed of one window's noise: a function of the session's seed and the index of the
+    first frame the window publishes, so every backend draws the same noise for it."""
+    state = np.random.SeedSequence([session_seed & (2**63 - 1), window_index]).generate_state(2)
+    return int((int(state[0]) << 31 ^ int(state[1])) & (2**63 - 1))
+
+
+@dataclass(frozen=True)
 class _SceneSubset:
     lo: np.ndarray  # (3,) world box holding `points`
     hi: np.ndarray
@@ -147,10 +208,11 @@ class _SceneSubset:
 
 
 @dataclass
-class _SceneCache:
-    key: tuple[int, ...]
+class _SceneCrop:
+    key: tuple[int, ...]  # the origin's cache cell (and yaw bin)
+    crop_key: tuple[int, int]  # (sampler id, crop number)
     world_points: np.ndarray  # (P, 3) the crop, world frame
-    feature: Tensor | None
+    encoded_points: Tensor  # (1, P, 3) the crop in the window frame it was encoded in
 
 
 class StreamingSampler:
@@ -175,9 +237,10 @@ class StreamingSampler:
         if not 1 <= self.stride <= self.window:
             raise ValueError(f"stride must be in [1, {self.window}], got {self.stride}")
         self.inpaint, self.guidance, self.steps = inpaint, guidance, steps
-        self.generator = torch.Generator().manual_seed(seed)
+        self.seed = seed
+        self._id = next(_SAMPLER_IDS)
+        self._features = SceneFeatureCache(capacity=1)  # `push`'s own; the service shares one
         self._crop_rng = np.random.default_rng(seed)
-        self._offsets = model.offsets.detach().cpu().float()
         # Window heights from the scene's floor (scene.floor_anchor); world y = 0 without one.
         anchored = scene is not None and model.uses_scene and cfg.scene.floor_anchor
         self._floor = float(scene.floor_height) if scene is not None and anchored else 0.0
@@ -194,7 +257,7 @@ class StreamingSampler:
         self.frames_out = 0
         self.runs = 0
         self.scene_encodes = 0
-        self._cache: _SceneCache | None = None
+        self._crop: _SceneCrop | None = None
         self._subset: _SceneSubset | None = None
         self.last_run: WindowRun | None = None
 
@@ -246,15 +309,16 @@ class StreamingSampler:
         request = self.prepare()
         if request is None:
             return []
-        return self.finish(request, sample_batch([request])[0])
+        motion = sample_batch(self.model, [request], scene_cache=self._features)[0]
+        return self.finish(request, motion)
 
     # --- one window, in steps -----------------------------------------------------------------
 
     def prepare(self) -> WindowRequest | None:
         """The window that publishes every pending frame, or None when none is pending.
 
-        Publishes nothing: until `finish` the sampler's frames stay pending. (The scene crop and
-        its feature are computed here, and cached as in any run.)
+        Publishes nothing: until `commit` the sampler's frames stay pending. (The scene crop is
+        chosen here, and kept while the window origin stays in one cache cell.)
         """
         n_new = self.pending
         if n_new == 0:
@@ -266,15 +330,16 @@ class StreamingSampler:
                 rot, torch.from_numpy(pos), remove_yaw=self.model.cfg.remove_yaw, floor=self._floor
             )
             features = tracker_features(rot_n, pos_n, self.model.cfg.fps)[None].float()
-        points, feature = self._scene_for(pos, frame)
+        crop, points = self._scene_for(pos, frame)
         known, known_mask = self._known(frame) if self.inpaint else (None, None)
         return WindowRequest(
-            sampler=self,
             key=self.batch_key,
-            generator=self.generator,
+            seed=window_seed(self.seed, self.frames_out),
+            owner=self._id,
             features=features,
+            crop=None if crop is None else crop.encoded_points,
+            crop_key=None if crop is None else crop.crop_key,
             points=points,
-            scene_feature=feature,
             known=known,
             known_mask=known_mask,
             frame=frame,
@@ -288,15 +353,39 @@ class StreamingSampler:
 
     def finish(self, request: WindowRequest, motion: Tensor) -> list[PoseFrame]:
         """Publish the request's frames from the motion (N, 132) the model gave its window."""
-        if request.sampler is not self or request.first_index != self.frames_out:
+        return self.commit(request, publish_window(self.model, request, motion))
+
+    def commit(self, request: WindowRequest, result: WindowResult) -> list[PoseFrame]:
+        """Take a window's published frames into the sampler (inpainting keeps them) and return
+        them; the request must be this sampler's current one."""
+        if request.owner != self._id or request.first_index != self.frames_out:
             raise ValueError("not this sampler's current window request (another's, or finished)")
-        if tuple(motion.shape) != (self.window, MOTION_DIM):
-            raise ValueError(f"motion must be ({self.window}, {MOTION_DIM}), got {motion.shape}")
+        if tuple(result.motion.shape) != (self.window, MOTION_DIM):
+            raise ValueError(
+                f"motion must be ({self.window}, {MOTION_DIM}), got {tuple(result.motion.shape)}"
+            )
+        n = len(result.rot6d)
+        if n != request.n_new:
+            raise ValueError(f"the window publishes {request.n_new} frames, the result has {n}")
         self.runs += 1
         mask = request.known_mask
         kept = torch.zeros(self.window, dtype=torch.bool) if mask is None else mask[0]
-        self.last_run = WindowRun(motion, kept, request.frame)
-        return self._publish(motion[self.window - request.n_new :], request)
+        self.last_run = WindowRun(result.motion, kept, request.frame)
+        _shift_in(self._published, result.rot6d)
+        self._n_published = min(self.window, self._n_published + n)
+        out: list[PoseFrame] = []
+        for i in range(n):
+            out.append(
+                PoseFrame(
+                    index=self.frames_out,
+                    local_rot=result.local_rot[i],
+                    root_translation=result.root[i],
+                    joints=result.joints[i],
+                    t_capture_ns=request.times[i],
+                )
+            )
+            self.frames_out += 1
+        return out
 
     def _valid(self) -> Tensor:
         """(1, N) True on the window's real frames, False on the cold-start padding before them."""
@@ -319,47 +408,13 @@ class StreamingSampler:
             mask[0, end - n_known : end] = True
         return known, mask
 
-    def _publish(self, motion: Tensor, request: WindowRequest) -> list[PoseFrame]:
-        """Window-frame motion (n, 132) → world PoseFrames, root placed by the tracked head."""
-        n = len(motion)
-        with torch.inference_mode():
-            local = rot6d_to_matrix(motion.reshape(-1, NUM_JOINTS, 6))
-            root_world = denormalize_rotations(local[:, 0], request.frame)
-            local = torch.cat([root_world[:, None], local[:, 1:]], dim=1)
-            g_rot, joints = forward_kinematics(local, torch.zeros(n, 3), self._offsets)
-            root = torch.from_numpy(request.head_world).float() - joints[:, HEAD]
-            joints = joints + root[:, None]
-        local_np, root_np, joints_np = local.numpy(), root.numpy(), joints.numpy()
-        if self.model.cfg.align_hands:
-            wrist_rot = quat_to_matrix(torch.from_numpy(request.wrists_quat)).numpy()
-            local_np, joints_np = align_arms(
-                local_np, g_rot.numpy(), joints_np, request.wrists_world, wrist_rot
-            )
-            local_np, joints_np = local_np.astype(np.float32), joints_np.astype(np.float32)
-        rot6d = np.concatenate([local_np[..., :, 0], local_np[..., :, 1]], axis=-1)  # 6D: c1, c2
-        _shift_in(self._published, rot6d.reshape(n, MOTION_DIM))
-        self._n_published = min(self.window, self._n_published + n)
-        out: list[PoseFrame] = []
-        for i in range(n):
-            out.append(
-                PoseFrame(
-                    index=self.frames_out,
-                    local_rot=local_np[i],
-                    root_translation=root_np[i],
-                    joints=joints_np[i],
-                    t_capture_ns=request.times[i],
-                )
-            )
-            self.frames_out += 1
-        return out
-
     # --- scene ---------------------------------------------------------------------------------
 
     def _scene_for(
         self, pos: np.ndarray, frame: WindowFrame
-    ) -> tuple[Tensor | None, Tensor | None]:
-        """Cropped points in the window frame (1, P, 3), None without guidance, and the
-        (cached) scene feature."""
+    ) -> tuple[_SceneCrop | None, Tensor | None]:
+        """The window's scene crop (kept while the window origin stays in one cache cell), and
+        its points in this window's frame (1, P, 3) when guidance needs them."""
         if self.scene is None:
             return None, None
         cfg = self.model.cfg.scene
@@ -367,20 +422,18 @@ class StreamingSampler:
         key = tuple(np.floor(origin[[0, 2]] / cfg.cache_region).astype(int).tolist())
         if frame.yaw is not None:
             key += (int(np.floor(float(frame.yaw) / YAW_CACHE_BIN)),)
-        cache = self._cache
-        if cache is None or cache.key != key:
-            crop = self._crop(pos[:, 0], origin)
-            points = _points_to_window(torch.from_numpy(crop + origin), frame)[None]
-            with torch.no_grad():
-                feature = self.model.encode_scene(points.to(self.model.offsets.device))
+        crop = self._crop
+        if crop is None or crop.key != key:
+            world = self._crop_points(pos[:, 0], origin) + origin
+            encoded = _points_to_window(torch.from_numpy(world), frame)[None].float()
             self.scene_encodes += 1
-            cache = self._cache = _SceneCache(key, crop + origin, feature)
+            crop = self._crop = _SceneCrop(key, (self._id, self.scene_encodes), world, encoded)
         if not self.guidance:  # only the penetration guidance reads the points
-            return None, cache.feature
-        points = _points_to_window(torch.from_numpy(cache.world_points), frame)[None]
-        return points.float(), cache.feature
+            return crop, None
+        points = _points_to_window(torch.from_numpy(crop.world_points), frame)[None]
+        return crop, points.float()
 
-    def _crop(self, heads: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    def _crop_points(self, heads: np.ndarray, origin: np.ndarray) -> np.ndarray:
         """`crop_scene` of the scene around the window's heads (T, 3), from a kept subset.
 
         The subset holds every scene point within PREFILTER_MARGIN of the boxes around all the
@@ -408,35 +461,102 @@ class StreamingSampler:
         )  # fmt: skip
 
 
-def sample_batch(requests: Sequence[WindowRequest]) -> list[Tensor]:
+def sample_batch(
+    model: WindowModel,
+    requests: Sequence[WindowRequest],
+    *,
+    scene_cache: SceneFeatureCache | None = None,
+    nets: object | None = None,
+) -> list[Tensor]:
     """Motion (N, 132) on the CPU for each request, from ONE `model.sample` over their windows.
 
-    The requests must share a `batch_key` and come from distinct samplers. Row i's noise comes
-    from request i's generator alone, so each window gets what it would get sampled by itself
-    (up to the rounding of batched matrix products).
+    The requests must share a `batch_key`. Row i's noise comes from request i's seed alone, so
+    each window gets what it would get sampled by itself (up to the rounding of batched matrix
+    products). Scene crops are encoded here (those not in `scene_cache`, in one batch). `nets`:
+    an optimised runtime of the model's networks (`model.runtime`), else the model's own.
     """
     if not requests:
         return []
-    first = requests[0].sampler
-    if any(r.key != first.batch_key for r in requests):
+    key = requests[0].key
+    if any(r.key != key for r in requests):
         raise ValueError("sample_batch needs requests of one batch_key (model, steps, guidance…)")
-    if len({id(r.sampler) for r in requests}) != len(requests):
-        raise ValueError("sample_batch got two requests of one sampler")
-    dev = first.model.offsets.device  # the model may live on a GPU; the rings stay on the CPU
+    if key.model != id(model):
+        raise ValueError("sample_batch got requests built for another model")
+    dev = model.offsets.device  # the model may live on a GPU; the rings stay on the CPU
+    generators = [torch.Generator().manual_seed(r.seed) for r in requests]
+    extra = {} if nets is None else {"nets": nets}
     # Without guidance nothing needs autograd: inference mode skips its bookkeeping entirely.
-    with torch.no_grad() if first.guidance else torch.inference_mode():
-        motion = first.model.sample(
+    with torch.no_grad() if key.guidance else torch.inference_mode():
+        features = _scene_features(model, requests, scene_cache, dev, nets)
+        motion = model.sample(
             torch.cat([r.features for r in requests]).to(dev),
             _stack([r.points for r in requests], dev),
             _stack([r.known for r in requests], dev),
             _stack([r.known_mask for r in requests], dev),
-            [r.generator for r in requests],
-            scene_feature=_stack([r.scene_feature for r in requests], dev),
-            steps=first.steps,
-            guidance=first.guidance,
+            generators,
+            scene_feature=features,
+            steps=key.steps,
+            guidance=key.guidance,
             valid=_padding_mask([r.valid for r in requests], dev),
+            **extra,
         )
     return list(motion.cpu().unbind(0))
+
+
+def _scene_features(
+    model: WindowModel,
+    requests: Sequence[WindowRequest],
+    cache: SceneFeatureCache | None,
+    dev: torch.device,
+    nets: object | None,
+) -> Tensor | None:
+    """(B, S) encoded crops of the requests (None when the model does not use the scene)."""
+    if not model.uses_scene:
+        return None
+    found: list[Tensor | None] = []
+    for r in requests:
+        if r.crop is None or r.crop_key is None:
+            raise ValueError("this model uses the scene: the request has no scene crop")
+        found.append(None if cache is None else cache.get(r.crop_key))
+    missing = [i for i, f in enumerate(found) if f is None]
+    if missing:
+        crops = torch.cat([requests[i].crop for i in missing]).to(dev)  # type: ignore[misc]
+        encode = getattr(nets, "encode_scene", None) or model.encode_scene
+        encoded = encode(crops)
+        if encoded is None:
+            raise ValueError("the model's scene encoder gave no feature")
+        for j, i in enumerate(missing):
+            found[i] = encoded[j : j + 1]
+            key = requests[i].crop_key
+            if cache is not None and key is not None:
+                cache.put(key, encoded[j : j + 1])
+    return torch.cat([f for f in found if f is not None])
+
+
+def publish_window(model: WindowModel, request: WindowRequest, motion: Tensor) -> WindowResult:
+    """Window-frame motion (N, 132) → the frames the window publishes, world frame, root placed
+    by the tracked head; the hands aligned to their trackers (`align_hands`). Stateless."""
+    window = model.cfg.window
+    if tuple(motion.shape) != (window, MOTION_DIM):
+        raise ValueError(f"motion must be ({window}, {MOTION_DIM}), got {tuple(motion.shape)}")
+    n = request.n_new
+    offsets = model.offsets.detach().cpu().float()
+    with torch.inference_mode():
+        local = rot6d_to_matrix(motion[window - n :].reshape(-1, NUM_JOINTS, 6))
+        root_world = denormalize_rotations(local[:, 0], request.frame)
+        local = torch.cat([root_world[:, None], local[:, 1:]], dim=1)
+        g_rot, joints = forward_kinematics(local, torch.zeros(n, 3), offsets)
+        root = torch.from_numpy(request.head_world).float() - joints[:, HEAD]
+        joints = joints + root[:, None]
+    local_np, root_np, joints_np = local.numpy(), root.numpy(), joints.numpy()
+    if model.cfg.align_hands:
+        wrist_rot = quat_to_matrix(torch.from_numpy(request.wrists_quat)).numpy()
+        local_np, joints_np = align_arms(
+            local_np, g_rot.numpy(), joints_np, request.wrists_world, wrist_rot
+        )
+        local_np, joints_np = local_np.astype(np.float32), joints_np.astype(np.float32)
+    rot6d = np.concatenate([local_np[..., :, 0], local_np[..., :, 1]], axis=-1)  # 6D: c1, c2
+    return WindowResult(local_np, root_np, joints_np, rot6d.reshape(n, MOTION_DIM), motion)
 
 
 def _shift_in(ring: np.ndarray, rows: np.ndarray) -> None:
@@ -543,9 +663,13 @@ __all__ = [
     "BatchKey",
     "OfflineResult",
     "PoseFrame",
+    "SceneFeatureCache",
     "StreamingSampler",
     "WindowRequest",
+    "WindowResult",
     "WindowRun",
+    "publish_window",
     "run_offline",
     "sample_batch",
+    "window_seed",
 ]

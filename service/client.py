@@ -4,12 +4,16 @@
     sid = rest.create_session({"source": "ingest:"})["id"]
     async with PoseStream(rest.ws_url(sid), rotation="quat", positions=True) as stream:
         async for frame in stream:            # DecodedFrame: numpy arrays
-            print(frame.seq, frame.root_translation)
+            print(frame.seq, frame.stride, frame.root_translation)
 
 Streams reconnect after a dropped connection (not after a clean close 1000/1001 unless asked) and
 resume with `?from_seq=` the frame after the last one received; the server replays what it still
 buffers, and `stream.missed` counts the frames it no longer had. A refused REST call or handshake
 (bad token, unknown session, …) raises `ServiceError` with the server's status and message.
+
+Binary frames of either version decode (`frame.stride` is 1 from version 1). `binary_version=`
+asks the server for one; left out, the server's default is taken and the option is not sent, so
+a server that predates the option still accepts the connection.
 
 Needs only numpy and websockets (`pip install s2stream`): no torch, no server dependencies.
 """
@@ -114,16 +118,29 @@ def _stream_url(url: str, params: dict[str, Any]) -> str:
     return urlunsplit(parts._replace(query=parts.query + sep + urlencode(query)))
 
 
-def decode_message(data: str | bytes, rotation: str) -> DecodedFrame | dict[str, Any]:
-    """A frame (binary or JSON `frame`) as arrays; other JSON messages as dicts."""
+def decode_message(
+    data: str | bytes, rotation: str, binary_version: int | None = None
+) -> DecodedFrame | dict[str, Any]:
+    """A frame (binary or JSON `frame`) as arrays, other JSON messages as dicts.
+
+    `binary_version`: the binary version asked for; a binary frame of another is a ValueError.
+    """
     if isinstance(data, bytes):
-        return wire.decode_binary(data)
+        return wire.decode_binary(data, binary_version)
     msg = json.loads(data)
     if isinstance(msg, dict) and msg.get("type") == "frame":
         return wire.decode_json(msg, rotation)
     if not isinstance(msg, dict):
         raise ValueError("pose stream message is not a JSON object")
     return msg
+
+
+def _validate(
+    format: str, rotation: str, positions: bool, max_rate: float | None, binary_version: int | None
+) -> None:
+    """Refuse bad stream options before connecting (ValueError naming the option)."""
+    version = wire.BINARY_VERSION if binary_version is None else binary_version
+    wire.StreamOptions(format, rotation, positions, max_rate, version)
 
 
 class PoseStream:
@@ -138,19 +155,21 @@ class PoseStream:
         rotation: str = "quat",
         positions: bool = False,
         max_rate: float | None = None,
+        binary_version: int | None = None,
         reconnect: bool = True,
         max_retries: int = 20,
         open_timeout_s: float = 10.0,
     ) -> None:
-        wire.StreamOptions(format, rotation, positions, max_rate)  # validate early
+        _validate(format, rotation, positions, max_rate, binary_version)
         self.url, self.token = url, token
         self.params: dict[str, Any] = {
             "format": format,
             "rotation": rotation,
             "positions": int(positions),
             "max_rate": max_rate,
+            "binary_version": binary_version,
         }
-        self.rotation = rotation
+        self.rotation, self.binary_version = rotation, binary_version
         self.reconnect, self.max_retries = reconnect, max_retries
         self.open_timeout = open_timeout_s
         self.hello: dict[str, Any] | None = None
@@ -215,7 +234,7 @@ class PoseStream:
                     await self._connect()
                     self.reconnects += 1
                 continue
-            item = decode_message(data, self.rotation)
+            item = decode_message(data, self.rotation, self.binary_version)
             if isinstance(item, dict):
                 self.events.append(item)
                 continue
@@ -236,19 +255,21 @@ class SyncPoseStream:
         rotation: str = "quat",
         positions: bool = False,
         max_rate: float | None = None,
+        binary_version: int | None = None,
         from_seq: int | None = None,
         timeout_s: float = 10.0,
     ) -> None:
-        wire.StreamOptions(format, rotation, positions, max_rate)
+        _validate(format, rotation, positions, max_rate, binary_version)
         params = {
             "format": format,
             "rotation": rotation,
             "positions": int(positions),
             "max_rate": max_rate,
+            "binary_version": binary_version,
             "from_seq": from_seq,
         }
         headers = {"Authorization": f"Bearer {token}"} if token else None
-        self.rotation = rotation
+        self.rotation, self.binary_version = rotation, binary_version
         self.timeout = timeout_s
         with _refusals():
             self._ws = sync_connect(
@@ -268,7 +289,7 @@ class SyncPoseStream:
             except ConnectionClosed as exc:
                 self.close_code = exc.rcvd.code if exc.rcvd else None
                 return
-            item = decode_message(data, self.rotation)
+            item = decode_message(data, self.rotation, self.binary_version)
             if isinstance(item, dict):
                 self.events.append(item)
                 continue

@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 
 from service.auth import AuthError
-from service.manager import Conflict, NotFound, SourceError
+from service.manager import Conflict, NotFound, Overloaded, SourceError
 from service.paths import PathRefused
 
 
@@ -42,6 +42,10 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(Conflict)
     async def _conflict(_: Request, exc: Conflict) -> JSONResponse:
         return _json(409, str(exc))
+
+    @app.exception_handler(Overloaded)
+    async def _overloaded(_: Request, exc: Overloaded) -> JSONResponse:
+        return JSONResponse({"error": str(exc)}, status_code=503, headers={"Retry-After": "5"})
 
     @app.exception_handler(PathRefused)
     async def _refused(_: Request, exc: PathRefused) -> JSONResponse:

@@ -11,16 +11,18 @@ from typing import Any
 
 from drivers.calibration import Calibration
 from drivers.registry import open_source, schemes
+from model.sampler import StreamingSampler
 from service import sources as _sources  # noqa: F401  (registers replay+hid:)
+from service.backend import make_backend
 from service.core.config import Settings
-from service.models import ModelStore, shipped_checkpoint
+from service.models import LoadedModel, ModelStore, shipped_checkpoint
 from service.outputs import OscOutput, open_outputs
 from service.paths import confine, source_file
-from service.scenes import SceneEntry, SceneStore, is_file_ref
+from service.scenes import SceneEntry, SceneStore, flat_floor, is_file_ref
 from service.schemas import OutputSpec, SessionCreate
 from service.session import RecordingInfo, Session, SessionConfig, recording_file_name
 from service.wire import PublishedFrame
-from service.worker import ModelWorker
+from service.worker import ModelWorker, StridePolicy
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +34,10 @@ FINISHED = ("ended", "failed", "closed")
 
 class NotFound(LookupError):
     pass
+
+
+class Overloaded(RuntimeError):
+    """The model cannot hold another session within the latency budgets (503 with the reason)."""
 
 
 class Conflict(ValueError):
@@ -55,9 +61,20 @@ class SessionManager:
             max_array_bytes=settings.max_scene_array_bytes,
         )
         self.worker = ModelWorker(
+            make_backend(
+                settings.model_backend,
+                runtime=settings.model_runtime,
+                threads=settings.model_threads or 1,
+                cache_dir=settings.model_cache_dir,
+                workers=settings.model_workers,
+            ),
             max_backlog=settings.max_model_backlog,
             max_batch=settings.max_batch,
+            workers=settings.model_workers,
             threads=settings.model_threads,
+            policy=StridePolicy(
+                budget_ms=settings.latency_budget_ms, max_stride=settings.max_adaptive_stride
+            ),
         )
         self.sessions: dict[str, Session] = {}
         self.source_inject = dict(source_inject or {})
@@ -73,10 +90,23 @@ class SessionManager:
         asyncio.get_running_loop().set_default_executor(
             ThreadPoolExecutor(max_workers=workers, thread_name_prefix="s2-io")
         )
-        await asyncio.to_thread(self.models.default)
+        default = await asyncio.to_thread(self.models.default)
         await asyncio.to_thread(self.scenes.builtin)
+        await asyncio.to_thread(self._warm_up, default)
         self.worker.start()
         self.started = True
+
+    def _warm_up(self, model: LoadedModel) -> None:
+        """Build the backend's runtime and measure a window's cost before the first session
+        (admission needs it; the first window would pay for it)."""
+        scene = flat_floor() if model.model.uses_scene else None
+        st = self.settings
+        self.worker.warm_up(
+            lambda: StreamingSampler(
+                model.model, scene, stride=1, steps=st.sampler_steps,
+                guidance=st.sampler_guidance,
+            )
+        )  # fmt: skip
 
     async def stop(self) -> None:
         for session in list(self.sessions.values()):
@@ -120,6 +150,11 @@ class SessionManager:
             for out in outputs:
                 out.close()
             raise SourceError(str(exc)) from None
+        refused = self.worker.admission(req.sampler.latency_budget_ms)
+        if refused is not None:  # last: a request that is wrong anyway hears why first
+            for out in outputs:
+                out.close()
+            raise Overloaded(refused)
         config = SessionConfig(
             source_url=req.source,
             model=model,
@@ -130,6 +165,7 @@ class SessionManager:
             stride=stride,
             guidance=opts.guidance if opts.guidance is not None else st.sampler_guidance,
             seed=self.settings.seed if req.sampler.seed is None else req.sampler.seed,
+            latency_budget_ms=opts.latency_budget_ms,
             calibration=cal,
             name=req.name,
             hold_ms=self.settings.hold_ms,

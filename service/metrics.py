@@ -236,7 +236,13 @@ def _worker_families(manager: SessionManager) -> Iterator[Metric]:
     busy.add_metric([], w.busy_s)
     count = GaugeMetricFamily("s2stream_sessions", "Sessions open")
     count.add_metric([], len(manager.sessions))
-    yield from (passes, windows, busy, count)
+    cost = GaugeMetricFamily(
+        "s2stream_model_window_ms", "Model time of one window (moving average; admission uses it)"
+    )
+    cost.add_metric([], w.window_ms)
+    load = GaugeMetricFamily("s2stream_model_load", "Busy share of the model workers (0 to 1)")
+    load.add_metric([], w.load)
+    yield from (passes, windows, busy, count, cost, load)
 
 
 class _SessionFamilies:
@@ -285,6 +291,11 @@ class _SessionFamilies:
         self.state = GaugeMetricFamily(
             "s2stream_session_state", "1 for the session's current state", labels=[*sl, "state"]
         )
+        self.stride = GaugeMetricFamily(
+            "s2stream_session_stride",
+            "Frames each model window publishes now (raised above the requested one under load)",
+            labels=sl,
+        )
         ol = [*sl, "kind", "destination"]
         self.output_sent = CounterMetricFamily(
             "s2stream_output_frames_sent", "Frames sent by an OSC output", labels=ol
@@ -324,6 +335,7 @@ class _SessionFamilies:
         self.subs.add_metric(sl, s.hub.subscribers)
         for state in SESSION_STATES:
             self.state.add_metric([*sl, state], 1.0 if s.state == state else 0.0)
+        self.stride.add_metric(sl, s.job.stride)
         for out in s.outputs:
             ol = [*sl, out.kind, out.destination]
             self.output_sent.add_metric(ol, out.stats.frames_sent)
@@ -345,6 +357,7 @@ class _SessionFamilies:
             self.ring,
             self.subs,
             self.state,
+            self.stride,
             self.output_sent,
             self.output_skipped,
             self.output_errors,
@@ -368,6 +381,8 @@ def session_stats(metrics: Metrics, manager: SessionManager) -> dict[str, Any]:
                 "reason": s.reason,
                 "fps": metrics.rate.fps(s.id, now),
                 "published": s.hub.published,
+                "stride": s.job.stride,
+                "stride_requested": s.job.base_stride,
                 "drops": drops_by_reason(s),
                 "subscribers": s.hub.subscribers,
                 "connected": st.connected,
@@ -386,5 +401,11 @@ def session_stats(metrics: Metrics, manager: SessionManager) -> dict[str, Any]:
         "window_s": WINDOW_S,
         "latency_ms": metrics.rolling.summary(now),
         "sessions": rows,
-        "worker": {"forward_passes": w.batches, "windows": w.windows, "busy_s": round(w.busy_s, 3)},
+        "worker": {
+            "forward_passes": w.batches,
+            "windows": w.windows,
+            "busy_s": round(w.busy_s, 3),
+            "window_ms": round(w.window_ms, 2),
+            "load": round(w.load, 3),
+        },
     }

@@ -20,6 +20,12 @@ class SamplerOptions(BaseModel):
         default=None, description="penetration and phase guidance on/off (default: settings)"
     )
     seed: int | None = None
+    latency_budget_ms: float | None = Field(
+        default=None,
+        gt=0,
+        le=10_000,
+        description="t_capture → publish budget of the adaptive stride (default: settings)",
+    )
 
 
 OutputKind = Literal["vmc", "vrchat"]

@@ -31,12 +31,12 @@ from drivers.clock import ClockOffsetEstimator
 from drivers.ingest import IngestSource, ingest_status
 from drivers.pump import pump
 from drivers.ring import RingBuffer
+from model.sampler import StreamingSampler as SessionSampler
 from model.scene import Scene
 from replay import schemas as sc
 from replay.recorder import Recorder, RecorderState
 from replay.source import ReplaySource
 from service import __version__
-from service.batching import SessionSampler
 from service.hub import Hub
 from service.logging import session_context
 from service.models import LoadedModel
@@ -59,6 +59,7 @@ class SessionConfig:
     stride: int | None = None
     guidance: bool = True
     seed: int = 0
+    latency_budget_ms: float | None = None  # None: the worker's (the latency_budget_ms setting)
     calibration: Calibration | None = None
     name: str = ""
     hold_ms: int = 100
@@ -133,10 +134,10 @@ class Session:
             )
         )
         self.ring = RingBuffer(2 * cfg.window)
-        # Frames leave the model in bursts: `stride` frames, or up to the worker's backlog cap
-        # when it catches up. A queue shorter than a burst would drop frames even for a client
-        # that keeps up, so it holds at least one largest burst plus a stride.
-        stride = config.stride or cfg.stride
+        # Frames leave the model in bursts: `stride` frames (raised under load), or up to the
+        # worker's backlog cap when it catches up. A queue shorter than a burst would drop frames
+        # even for a client that keeps up, so it holds at least one largest burst plus a stride.
+        stride = max(config.stride or cfg.stride, worker.policy.max_stride)
         queue = max(config.hub_queue, min(worker.max_backlog, cfg.window - 1) + stride)
         self.hub = Hub(queue=queue, resume_frames=config.resume_frames)
         self.calibration = config.calibration
@@ -152,6 +153,7 @@ class Session:
             deliver=self._deliver_threadsafe,
             on_error=self._error_threadsafe,
             base_flags=int(FrameFlag.UNTRAINED) if config.model.untrained else 0,
+            budget_ms=config.latency_budget_ms,
         )
         self.frames_assembled = 0
         self.frames_invalid = 0
@@ -404,7 +406,12 @@ class Session:
             "untrained": self.config.model.untrained,
             "sampler": {
                 "steps": self.config.steps,
-                "stride": self.job.stride,
+                "stride": self.job.base_stride,
+                "stride_effective": self.job.stride,
+                "max_adaptive_stride": self.worker.max_stride_for(self.job),
+                "latency_budget_ms": self.worker.budget_ms(self.job),
+                "stride_raises": st.stride_raises,
+                "stride_falls": st.stride_falls,
                 "guidance": self.config.guidance,
             },
             "frames": {
@@ -418,6 +425,9 @@ class Session:
                 "dropped_subscribers": self.hub.dropped,
                 "resets": st.resets,
                 "assembler_dropped": a.duplicate + a.out_of_order + a.non_finite,
+                "assembler_skipped": a.skipped_frames,
+                "held": {role.name.lower(): n for role, n in a.held.items()},
+                "lost": {role.name.lower(): n for role, n in a.lost.items()},
                 "clock_reanchors": a.clock_reanchors,
                 "ring_fill": round(self.ring.fill, 3),
             },

@@ -1,20 +1,26 @@
-"""`ModelWorker`: runs the streaming sampler of every live session, off the event loop.
+"""`ModelWorker`: the scheduler that runs every live session's windows, off the event loop.
 
-Sessions hand assembled frames to `submit` (from the loop; cheap). One worker thread waits until
-some session has a window due (`stride` new frames), takes every session that is due at that
-moment, and runs sessions sharing a model, step count and guidance setting as ONE batched forward
-pass (`service.batching.run_batch`). Results go back to each session's `deliver` callback on the
-loop (`call_soon_threadsafe`).
+Sessions hand assembled frames to `submit` (from the loop; cheap). `workers` threads take turns
+at the due sessions (a session is due when `stride` frames wait): earliest deadline first (the
+oldest waiting frame's capture time plus the latency budget), up to `max_batch` sessions sharing a
+batch key in one backend call. Each session's window state (its `StreamingSampler`) stays here;
+the backend (`service.backend`) only turns the window requests into the frames to publish, which
+go back to each session's `deliver` callback.
 
-Keeping up, or dropping by policy: each session's inbox holds at most `max_backlog` frames; when the
-model falls behind, the oldest waiting frames are dropped and counted (`dropped_backlog`), so
-latency stays bounded and no queue grows. A failing window fails only its own session.
-Every published frame carries t_capture, t_assembled, t_model_start (when the worker took the
-session's frames and began its window: the queue stage ends there) and t_model_end (host ns).
+Bounded latency under overload: every session has a latency budget (t_capture → publish). When a
+window's oldest frame took longer, the session's stride rises by one (its windows publish more
+frames each, so the model runs less often), up to `max_adaptive_stride`; after `calm_s` within
+budget it falls back by one when the measured load leaves room for it. Frames from a raised
+stride carry `FrameFlag.ADAPTIVE_STRIDE`; every frame carries its window's stride. `admission`
+refuses a new session when even the largest stride could not hold every session's budget.
 
-`threads` sets torch's intra-op thread count once, from the worker thread when it starts (the
-only thread running the model; with OpenMP the setting belongs to the calling thread). None keeps
-torch's default (OMP_NUM_THREADS, else one per core).
+Dropping by policy: each session's inbox holds at most `max_backlog` frames; the oldest beyond it
+are dropped and counted (`dropped_backlog`). A failing window fails only its own session.
+Every published frame carries t_capture, t_assembled, t_model_start (when a worker took the
+session's frames: the queue stage ends there) and t_model_end (host ns).
+
+`threads` sets torch's intra-op thread count in each worker thread when it starts (with OpenMP
+the setting belongs to the calling thread). None keeps torch's default.
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import defaultdict, deque
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -30,11 +36,26 @@ import numpy as np
 import torch
 
 from drivers.assembler import AssembledFrame, RoleFlag
-from model.sampler import PoseFrame
-from service.batching import BatchKey, SessionSampler, WindowRequest, batch_key, run_batch
+from model.sampler import BatchKey, PoseFrame, StreamingSampler, WindowRequest
+from service.backend import InProcessBackend, ModelBackend
 from service.wire import FrameFlag, PublishedFrame
 
 log = logging.getLogger(__name__)
+
+FRAME_MS = 1000.0 / 30.0
+EWMA = 0.1  # weight of the newest measurement in the per-window cost and load averages
+ACTIVE_NS = 2_000_000_000  # a session that handed in a frame this recently counts as streaming
+
+
+@dataclass(frozen=True)
+class StridePolicy:
+    """How a session's stride follows its latency (`docs/service.md`, Bounded latency)."""
+
+    budget_ms: float = 100.0
+    max_stride: int = 4
+    calm_s: float = 2.0  # within budget this long before stepping down
+    hold_s: float = 0.5  # after a change, wait this long before raising again
+    headroom: float = 0.8  # the load (busy share of the workers) a step down may lead to
 
 
 @dataclass(frozen=True)
@@ -45,85 +66,141 @@ class _Meta:
     t_capture_app_ns: int | None
 
 
-@dataclass(frozen=True)
-class _Member:
-    """A prepared window in a batch group; t_start_ns: when its session's turn began."""
-
-    job: ModelJob
-    request: WindowRequest
-    t_start_ns: int
-
-
 @dataclass
 class JobStats:
     frames_in: int = 0
     frames_out: int = 0
     windows: int = 0
-    batched_windows: int = 0  # windows that shared a forward pass with another session's
+    batched_windows: int = 0  # windows that shared a backend call with another session's
     dropped_backlog: int = 0
     resets: int = 0
     model_ms_last: float = 0.0
+    stride_raises: int = 0
+    stride_falls: int = 0
 
 
 @dataclass(eq=False)  # identity semantics: jobs live in a set
 class ModelJob:
     """One session's model state: its sampler, the frames waiting for it, where results go."""
 
-    make_sampler: Callable[[], SessionSampler]
-    deliver: Callable[[list[PublishedFrame]], None]  # called from the worker thread
+    make_sampler: Callable[[], StreamingSampler]
+    deliver: Callable[[list[PublishedFrame]], None]  # called from a worker thread
     on_error: Callable[[str], None]
     base_flags: int = 0
-    sampler: SessionSampler = field(init=False)
+    budget_ms: float | None = None  # None: the worker's policy
+    sampler: StreamingSampler = field(init=False)
     inbox: deque[tuple[AssembledFrame, int | None]] = field(default_factory=deque)
     meta: deque[_Meta] = field(default_factory=deque)
     stats: JobStats = field(default_factory=JobStats)
     seq: int = 0
     cap: int = 1  # most frames the inbox holds (set by the worker)
+    stride: int = 1  # effective: the sampler's own, or raised under load
+    busy: bool = False  # a worker thread is running this session's window
     reset_requested: bool = False
     flush_requested: bool = False
     resumed: bool = False
     failed: str | None = None
+    last_frame_ns: int = 0  # when the session last handed in a frame
+    changed_ns: int = 0  # when the stride last changed
+    calm_since_ns: int | None = None  # since when its windows stay within budget
 
     def __post_init__(self) -> None:
         self.sampler = self.make_sampler()
+        self.stride = self.sampler.stride
 
     @property
-    def stride(self) -> int:
+    def base_stride(self) -> int:
         return self.sampler.stride
 
 
 class ModelWorker:
     def __init__(
-        self, *, max_backlog: int = 40, max_batch: int = 4, threads: int | None = None
+        self,
+        backend: ModelBackend | None = None,
+        *,
+        max_backlog: int = 40,
+        max_batch: int = 4,
+        workers: int = 1,
+        threads: int | None = None,
+        policy: StridePolicy | None = None,
     ) -> None:
         if max_batch < 1:
             raise ValueError(f"max_batch must be >= 1, got {max_batch}")
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
         if threads is not None and threads < 1:
             raise ValueError(f"threads must be >= 1, got {threads}")
+        self.backend: ModelBackend = backend or InProcessBackend()
         self.max_backlog = max_backlog
         self.max_batch = max_batch
+        self.workers = workers
         self.threads = threads
+        self.policy = policy or StridePolicy()
+        if self.policy.max_stride < 1:
+            raise ValueError(f"max_adaptive_stride must be >= 1, got {self.policy.max_stride}")
         self._jobs: set[ModelJob] = set()
         self._cond = threading.Condition()
         self._stop = False
-        self._thread = threading.Thread(target=self._loop, name="model-worker", daemon=True)
-        self.batches = 0  # forward passes
-        self.windows = 0  # windows (sessions × passes)
+        self._threads = [
+            threading.Thread(target=self._loop, name=f"model-worker-{i}", daemon=True)
+            for i in range(workers)
+        ]
+        self.batches = 0  # backend calls
+        self.windows = 0  # windows (sessions × calls)
         self.busy_s = 0.0
+        self.window_ms = 0.0  # EWMA of one window's model CPU time (0: none measured yet)
+        self.load = 0.0  # EWMA of the busy share of the workers
+        self._load_t_ns = time.monotonic_ns()
+        self._load_busy_s = 0.0
+
+    # --- lifecycle -----------------------------------------------------------------------------
 
     def start(self) -> None:
-        self._thread.start()
+        for t in self._threads:
+            t.start()
 
     def stop(self) -> None:
         with self._cond:
             self._stop = True
             self._cond.notify_all()
-        if self._thread.is_alive():
-            self._thread.join(timeout=30)
+        for t in self._threads:
+            if t.is_alive():
+                t.join(timeout=30)
+        self.backend.close()
+
+    def warm_up(self, make_sampler: Callable[[], StreamingSampler], windows: int = 4) -> None:
+        """Run a few stride-1 windows of a standing body through the backend on this thread
+        (before `start`): the runtime gets built and a window's cost measured."""
+        sampler = make_sampler()
+        self.backend.warm_up(sampler.model)
+        before = torch.get_num_threads()
+        if self.threads is not None:
+            torch.set_num_threads(self.threads)
+        try:
+            pos = np.array([[0.0, 1.6, 0.0], [0.25, 1.0, 0.15], [-0.25, 1.0, 0.15]], np.float32)
+            quat = np.tile(np.array([0.0, 0.0, 0.0, 1.0], np.float32), (3, 1))
+            for _ in range(sampler.window):
+                sampler.add(pos, quat)
+            times_ms = []
+            for _ in range(windows + 1):  # the first window pays for what is built lazily
+                request = sampler.prepare()
+                assert request is not None
+                t0 = time.thread_time_ns()
+                result = self.backend.run(sampler.model, [request])[0]
+                cpu_s = self.backend.compute_s()
+                own_s = (time.thread_time_ns() - t0) / 1e9
+                times_ms.append(1000.0 * (own_s if cpu_s is None else cpu_s))
+                sampler.commit(request, result)
+                sampler.add(pos, quat)
+            self.window_ms = float(np.median(times_ms[1:]))
+        finally:
+            torch.set_num_threads(before)
+        log.info("model warm: %.1f ms per window (%s)", self.window_ms, self.backend.name)
 
     def add(self, job: ModelJob) -> ModelJob:
-        # The sampler needs fewer waiting frames than its window, and at least a stride.
-        job.cap = max(job.stride, min(self.max_backlog, job.sampler.window - 1))
+        # The sampler needs fewer waiting frames than its window, and at least a largest stride.
+        window = job.sampler.window
+        job.cap = max(self.max_stride_for(job), min(self.max_backlog, window - 1))
         with self._cond:
             self._jobs.add(job)
         return job
@@ -132,11 +209,20 @@ class ModelWorker:
         with self._cond:
             self._jobs.discard(job)
 
+    def budget_ms(self, job: ModelJob) -> float:
+        return job.budget_ms if job.budget_ms is not None else self.policy.budget_ms
+
+    def max_stride_for(self, job: ModelJob) -> int:
+        return max(job.base_stride, min(self.policy.max_stride, job.sampler.window - 1))
+
+    # --- from the event loop -------------------------------------------------------------------
+
     def submit(self, job: ModelJob, frame: AssembledFrame, t_capture_app_ns: int | None) -> None:
         with self._cond:
             if job.failed is not None or job not in self._jobs:
                 return
             job.inbox.append((frame, t_capture_app_ns))
+            job.last_frame_ns = time.monotonic_ns()
             while len(job.inbox) > job.cap:
                 job.inbox.popleft()
                 job.stats.dropped_backlog += 1
@@ -155,37 +241,89 @@ class ModelWorker:
             job.flush_requested = True
             self._cond.notify_all()
 
-    # --- thread -------------------------------------------------------------------------------
+    def admission(self, budget_ms: float | None = None, fps: float = 30.0) -> str | None:
+        """Why one more session (of that budget; None: the policy's) would break the budgets, or
+        None when it fits: a window must fit its budget, and at the largest stride of every
+        streaming session the model time they would all need per second must fit the workers."""
+        if self.window_ms <= 0.0:
+            return None  # nothing measured yet
+        budget = self.policy.budget_ms if budget_ms is None else budget_ms
+        if self.window_ms > budget:
+            return (
+                f"the model cannot hold the session's latency budget: one window takes "
+                f"{self.window_ms:.1f} ms, the budget is {budget:g} ms (latency_budget_ms)"
+            )
+        recent = time.monotonic_ns() - ACTIVE_NS
+        with self._cond:  # sessions that stream now (an idle ingest session costs nothing)
+            rates = [
+                fps / self.max_stride_for(j)
+                for j in self._jobs
+                if j.failed is None and j.last_frame_ns > recent
+            ]
+        rates.append(fps / self.policy.max_stride)
+        need = sum(rates) * self.window_ms / 1000.0 / self.workers
+        if need <= self.policy.headroom:
+            return None
+        return (
+            f"the model cannot hold another session: at the largest stride "
+            f"({self.policy.max_stride}, max_adaptive_stride) {len(rates)} sessions would keep "
+            f"the model busy {need:.0%} of the time on {self.workers} worker(s) "
+            f"({self.window_ms:.1f} ms per window; at most {self.policy.headroom:.0%}); raise "
+            f"max_adaptive_stride or add model workers or machines"
+        )
+
+    # --- worker threads ------------------------------------------------------------------------
+
+    def _deadline(self, job: ModelJob) -> int:
+        budget = self.budget_ms(job)
+        oldest = job.meta[0].t_capture_ns if job.meta else None
+        if oldest is None and job.inbox:
+            oldest = job.inbox[0][0].t_capture_ns
+        return (oldest or 0) + int(budget * 1e6)
 
     def _due(self, job: ModelJob) -> bool:
-        if job.failed is not None:
+        if job.failed is not None or job.busy:
             return False
         waiting = len(job.inbox) + (0 if job.reset_requested else job.sampler.pending)
         return waiting >= job.stride or (job.flush_requested and waiting > 0)
 
+    def _take(self) -> list[tuple[ModelJob, list[tuple[AssembledFrame, int | None]]]] | None:
+        """The next batch (earliest deadline first, one batch key), marked busy; None: stop."""
+        with self._cond:
+            while True:
+                if self._stop:
+                    return None
+                due = sorted((j for j in self._jobs if self._due(j)), key=self._deadline)
+                if due:
+                    break
+                self._cond.wait()
+            key = _key_of(due[0])
+            picked = [j for j in due if _key_of(j) == key][: self.max_batch]
+            work = []
+            for job in picked:
+                job.busy = True
+                work.append((job, list(job.inbox)))
+                job.inbox.clear()
+            return work
+
     def _loop(self) -> None:
         if self.threads is not None:
             torch.set_num_threads(self.threads)
-        while True:
-            with self._cond:
-                while not self._stop and not any(self._due(j) for j in self._jobs):
-                    self._cond.wait()
-                if self._stop:
-                    return
-                work: list[tuple[ModelJob, list[tuple[AssembledFrame, int | None]]]] = []
-                for job in self._jobs:
-                    if self._due(job):
-                        work.append((job, list(job.inbox)))
-                        job.inbox.clear()
+        while (work := self._take()) is not None:
             try:
                 self._run(work)
             except Exception as exc:  # never let one bad batch stop the thread for everyone
                 log.exception("model worker step failed")
                 for job, _ in work:
                     self._fail(job, exc)
+            finally:
+                with self._cond:
+                    for job, _ in work:
+                        job.busy = False
+                    self._cond.notify_all()
 
     def _run(self, work: list[tuple[ModelJob, list[tuple[AssembledFrame, int | None]]]]) -> None:
-        groups: dict[BatchKey, list[_Member]] = defaultdict(list)
+        members: list[tuple[ModelJob, WindowRequest, int]] = []
         for job, frames in work:
             t_start = time.monotonic_ns()
             try:
@@ -194,10 +332,9 @@ class ModelWorker:
                 self._fail(job, exc)
                 continue
             if req is not None:
-                groups[batch_key(job.sampler)].append(_Member(job, req, t_start))
-        for members in groups.values():
-            for i in range(0, len(members), self.max_batch):
-                self._run_group(members[i : i + self.max_batch])
+                members.append((job, req, t_start))
+        if members:
+            self._run_group(members)
 
     def _prepare(
         self, job: ModelJob, frames: list[tuple[AssembledFrame, int | None]]
@@ -222,34 +359,103 @@ class ModelWorker:
             return None
         return job.sampler.prepare()
 
-    def _run_group(self, members: list[_Member]) -> None:
-        t0 = min(m.t_start_ns for m in members)
+    def _run_group(self, members: list[tuple[ModelJob, WindowRequest, int]]) -> None:
+        t0 = min(t for _, _, t in members)
+        model = members[0][0].sampler.model
+        cpu0 = time.thread_time_ns()
         try:
-            results = run_batch([m.request for m in members])
+            results = self.backend.run(model, [r for _, r, _ in members])
         except Exception:
             if len(members) == 1:
-                self._fail(members[0].job, RuntimeError("model window failed"), log_exc=True)
+                job = members[0][0]
+                self._fail(job, RuntimeError("model window failed"), log_exc=True)
                 return
             for m in members:  # isolate the culprit: run each session on its own
                 self._run_group([m])
             return
         t1 = time.monotonic_ns()
-        self.batches += 1
-        self.windows += len(members)
-        self.busy_s += (t1 - t0) / 1e9
-        for m, poses in zip(members, results, strict=True):
-            job = m.job
+        cpu_s = self.backend.compute_s()
+        if cpu_s is None:
+            cpu_s = (time.thread_time_ns() - cpu0) / 1e9
+        self._account(len(members), (t1 - t0) / 1e9, cpu_s)
+        for (job, req, t_start), result in zip(members, results, strict=True):
             job.stats.windows += 1
             job.stats.batched_windows += 1 if len(members) > 1 else 0
-            job.stats.model_ms_last = (t1 - m.t_start_ns) / 1e6
-            job.deliver([self._frame(job, p, m.t_start_ns, t1) for p in poses])
+            job.stats.model_ms_last = (t1 - t_start) / 1e6
+            poses = job.sampler.commit(req, result)
+            frames = [self._frame(job, p, t_start, t1, len(poses)) for p in poses]
+            self._adapt(job, frames, t_start)
+            job.deliver(frames)
 
-    def _frame(self, job: ModelJob, pose: PoseFrame, t0: int, t1: int) -> PublishedFrame:
+    def _account(self, windows: int, seconds: float, cpu_s: float) -> None:
+        """Count a backend call: its wall time makes the load, its CPU time (this thread's, which
+        other processes on the machine do not inflate) the cost of a window."""
+        with self._cond:
+            self.batches += 1
+            self.windows += windows
+            self.busy_s += seconds
+            per_window = cpu_s * 1000.0 / windows
+            self.window_ms = per_window if self.window_ms == 0 else (
+                (1 - EWMA) * self.window_ms + EWMA * per_window
+            )  # fmt: skip
+            now = time.monotonic_ns()
+            span = (now - self._load_t_ns) / 1e9
+            if span >= 0.25:  # the busy share over the last quarter second or more
+                share = (self.busy_s - self._load_busy_s) / span / self.workers
+                self.load = (1 - EWMA) * self.load + EWMA * min(1.0, share)
+                self._load_t_ns, self._load_busy_s = now, self.busy_s
+
+    def _adapt(self, job: ModelJob, frames: list[PublishedFrame], t_start_ns: int) -> None:
+        """Follow the session's budget with its stride (`docs/service.md`, Bounded latency).
+
+        A window whose oldest frame missed the budget because the window waited (its newest
+        frame waited over half a frame period for a worker, or more than a stride of frames
+        piled up) raises the stride. A miss that a smaller stride would avoid, or a calm spell
+        with room for it, lowers the stride again when the load it adds still fits.
+        """
+        p = self.policy
+        budget = self.budget_ms(job)
+        t_end = frames[0].t_model_end_ns
+        late_ms = (t_end - frames[0].t_capture_ns) / 1e6
+        waited_ms = (t_start_ns - frames[-1].t_capture_ns) / 1e6
+        backlog = len(frames) > job.stride or waited_ms > FRAME_MS / 2
+        since_change = (t_end - job.changed_ns) / 1e9
+        if late_ms > budget and backlog:
+            job.calm_since_ns = None
+            if job.stride < self.max_stride_for(job) and since_change >= p.hold_s:
+                self._set_stride(job, job.stride + 1, t_end)
+            return
+        if job.stride <= job.base_stride:
+            return
+        if job.calm_since_ns is None:
+            job.calm_since_ns = t_end
+        calm = (t_end - job.calm_since_ns) / 1e9 >= p.calm_s
+        if not (calm or late_ms > budget) or since_change < p.hold_s:
+            return
+        if late_ms - FRAME_MS > 0.9 * budget:
+            return  # one frame less to wait for would still miss it
+        lower = job.stride - 1
+        extra = (30.0 / lower - 30.0 / job.stride) * self.window_ms / 1000.0 / self.workers
+        if self.load + extra <= p.headroom:
+            self._set_stride(job, lower, t_end)
+
+    def _set_stride(self, job: ModelJob, stride: int, t_ns: int) -> None:
+        if stride > job.stride:
+            job.stats.stride_raises += 1
+        else:
+            job.stats.stride_falls += 1
+        job.stride = stride
+        job.changed_ns = t_ns
+        job.calm_since_ns = None
+
+    def _frame(self, job: ModelJob, pose: PoseFrame, t0: int, t1: int, n: int) -> PublishedFrame:
         meta = job.meta.popleft()
         flags = meta.flags
         if job.resumed:
             flags |= FrameFlag.RESUMED
             job.resumed = False
+        if n > job.base_stride:
+            flags |= FrameFlag.ADAPTIVE_STRIDE
         job.stats.frames_out += 1
         job.seq += 1
         return PublishedFrame(
@@ -263,6 +469,7 @@ class ModelWorker:
             t_model_start_ns=t0,
             t_model_end_ns=t1,
             t_capture_app_ns=meta.t_capture_app_ns,
+            stride=n,
         )
 
     def _fail(self, job: ModelJob, exc: Exception, *, log_exc: bool = False) -> None:
@@ -270,3 +477,7 @@ class ModelWorker:
         if log_exc:
             log.exception("session model failed")
         job.on_error(job.failed)
+
+
+def _key_of(job: ModelJob) -> BatchKey:
+    return job.sampler.batch_key

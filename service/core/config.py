@@ -64,11 +64,21 @@ class Settings(BaseSettings):
     sampler_guidance: bool = False
     # Worker: frames a session may have waiting for the model before the oldest are dropped.
     max_model_backlog: int = Field(default=40, ge=1)
-    # Torch intra-op threads of the model worker (None: torch's default, one per core). One
-    # leaves the other core to ingest, assembly and sockets; bench/latency.py --torch-threads.
+    # The model backend and its runtime (docs/service.md "Model worker"): worker threads, torch
+    # intra-op threads in each (None: torch's default), how the networks run (model.runtime).
+    model_backend: Literal["inprocess", "process"] = "process"
+    model_runtime: Literal["torch", "compile", "onnx", "int8"] = "onnx"
+    # Exported graphs of the runtime, by weights hash: shared by every service of this user, so
+    # a restart (or another data_dir) does not export again.
+    model_cache_dir: Path = Field(default_factory=lambda: _cache_dir() / "s2stream" / "runtime")
+    model_workers: int = Field(default=1, ge=1, le=64)
     model_threads: int | None = Field(default=1, ge=1)
-    # Most session windows stacked into one forward pass (1: every window on its own).
-    max_batch: int = Field(default=4, ge=1)  # measured: per-window cost falls up to 4 on CPU
+    # Most session windows in one backend call (1: every window on its own).
+    max_batch: int = Field(default=4, ge=1)
+    # Bounded latency: a session's budget (t_capture → publish) and the largest stride it may be
+    # raised to when the model cannot keep up.
+    latency_budget_ms: float = Field(default=100.0, gt=0, le=10_000)
+    max_adaptive_stride: int = Field(default=4, ge=1, le=119)
     # Assembler timing (ms): hold a silent tracker, then mark it lost.
     hold_ms: int = Field(default=100, ge=0)
     lost_ms: int = Field(default=500, ge=1)
@@ -148,6 +158,12 @@ class _FileSource(PydanticBaseSettingsSource):
 
         path = os.environ.get("S2STREAM_CONFIG")
         return read_config_file(Path(path)) if path else {}
+
+
+def _cache_dir() -> Path:
+    import os
+
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
 
 
 def _state_dir() -> Path:

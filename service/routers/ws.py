@@ -1,12 +1,13 @@
 """WebSockets: `/v1/sessions/{id}/pose` (subscribe) and `/v1/sessions/{id}/ingest` (push).
 
 Pose: query options `format` (json|binary), `rotation` (quat|rot6d|axis_angle|matrix),
-`positions` (0|1), `max_rate` (Hz, within `wire.MAX_RATE_RANGE`), `from_seq` (resume), `token`;
-a bad option is refused (400) before the handshake. First message: the JSON hello, then one
-message per frame (text JSON or binary S2P1) and JSON `status` events. A frame that cannot be
-encoded is skipped, logged and counted (`s2stream_frames_encode_errors`), never the end of the
-subscriber. Close codes: 1000 session closed, 1001 server going away, 1008 policy (auth), 1009
-message too big, 1011 an unexpected server error (logged).
+`positions` (0|1), `max_rate` (Hz, within `wire.MAX_RATE_RANGE`), `binary_version` (1|2),
+`from_seq` (resume), `token`; a bad option is refused (400) before the handshake. First message:
+the JSON hello, then one message per frame (text JSON, or binary S2P2; S2P1 with
+`binary_version=1`) and JSON `status` events. A frame that cannot be encoded is skipped, logged
+and counted (`s2stream_frames_encode_errors`), never the end of the subscriber. Close codes:
+1000 session closed, 1001 server going away, 1008 policy (auth), 1009 message too big, 1011 an
+unexpected server error (logged).
 
 Ingest: query options `transform` (identity|unity|zup: the app's tracking-space convention),
 `token`. The app sends JSON or binary S2I1 messages with its own clock (`t_us`); errors are
@@ -78,7 +79,7 @@ async def _admit(ws: WebSocket, session_id: str, scope: Scope) -> Session | None
 
 
 def stream_options(query: dict[str, str]) -> tuple[wire.StreamOptions, int | None]:
-    known = {"format", "rotation", "positions", "max_rate", "from_seq", "token"}
+    known = {"format", "rotation", "positions", "max_rate", "binary_version", "from_seq", "token"}
     unknown = sorted(set(query) - known)
     if unknown:
         raise ValueError(f"unknown option(s) {unknown}; accepted: {', '.join(sorted(known))}")
@@ -97,8 +98,21 @@ def stream_options(query: dict[str, str]) -> tuple[wire.StreamOptions, int | Non
         rotation=query.get("rotation", "quat"),
         positions=positions in _TRUE,
         max_rate=max_rate,
+        binary_version=_binary_version(query.get("binary_version")),
     )
     return opts, from_seq
+
+
+def _binary_version(text: str | None) -> int:
+    """The `binary_version` option: a version in `wire.BINARY_FORMATS`, by default the newest."""
+    if text is None:
+        return wire.BINARY_VERSION
+    accepted = sorted(wire.BINARY_FORMATS)
+    if text not in {str(v) for v in accepted}:
+        raise ValueError(
+            f"binary_version={text!r}; accepted: {' or '.join(str(v) for v in accepted)}"
+        )
+    return int(text)
 
 
 @router.websocket("/v1/sessions/{session_id}/pose")

@@ -85,13 +85,15 @@ def _floor_scene() -> Scene:
 
 
 def test_window_seams_jump_less_with_inpainting(trained: S2Fusion) -> None:
+    """On average over seeds: one window's noise alone can make either seam the smaller."""
     pos, quat = _static(64)
-    kept = run_offline(trained, pos, quat, seed=0, inpaint=True)
-    free = run_offline(trained, pos, quat, seed=0, inpaint=False)
-    assert kept.seams == free.seams == list(range(4, 64, 4))
-    jump_kept = seam_jump_mm(kept.joints, kept.seams)
-    jump_free = seam_jump_mm(free.joints, free.seams)
-    assert jump_kept < jump_free
+    jumps: dict[bool, list[float]] = {True: [], False: []}
+    for seed in range(8):
+        for inpaint in (True, False):
+            run = run_offline(trained, pos, quat, seed=seed, inpaint=inpaint)
+            assert run.seams == list(range(4, 64, 4))
+            jumps[inpaint].append(seam_jump_mm(run.joints, run.seams))
+    assert np.mean(jumps[True]) < np.mean(jumps[False])
 
 
 @pytest.mark.parametrize("remove_yaw", [False, True])
@@ -215,11 +217,12 @@ def test_a_batched_pass_publishes_what_each_session_publishes_alone(full_model: 
         if t >= 4:
             b.add(static[0][t - 4], static[1][t - 4], t - 4)
         due = [s for s in (a, b) if s.pending >= s.stride] if t < 21 else [a, b]  # then flush
-        requests = [r for r in (s.prepare() for s in due) if r is not None]
-        if requests:
-            sizes.append(len(requests))
-            for r, motion in zip(requests, sample_batch(requests), strict=True):
-                out[id(r.sampler)] += r.sampler.finish(r, motion)
+        pairs = [(s, r) for s in due if (r := s.prepare()) is not None]
+        if pairs:
+            sizes.append(len(pairs))
+            motions = sample_batch(full_model, [r for _, r in pairs])
+            for (s, r), motion in zip(pairs, motions, strict=True):
+                out[id(s)] += s.finish(r, motion)
     assert sizes == [1, 2, 2, 2, 2, 2]
     for sampler, (pos, quat), seed in ((a, walk, 5), (b, static, 6)):
         alone = _alone(full_model, scene, seed, pos, quat)
@@ -228,7 +231,7 @@ def test_a_batched_pass_publishes_what_each_session_publishes_alone(full_model: 
         assert [f.t_capture_ns for f in batched] == list(range(len(pos)))
         # Equal up to float32 rounding: a batched matrix product rounds a row differently (a few
         # ulp per window, ~6e-7 in the motion), and inpainting carries that into later windows.
-        # A shared generator instead would change the noise: differences of order 0.1.
+        # Noise shared across the batch instead would change it: differences of order 0.1.
         for x, y in zip(batched, alone, strict=True):
             np.testing.assert_allclose(x.local_rot, y.local_rot, rtol=0, atol=1e-4)
             np.testing.assert_allclose(x.joints, y.joints, rtol=0, atol=1e-4)
@@ -254,7 +257,7 @@ def test_prepare_publishes_nothing_and_finish_takes_only_the_current_request(
     )
     assert request.known_mask is not None and not request.known_mask.any()  # cold start
     np.testing.assert_array_equal(request.head_world, pos[:, 0])
-    (motion,) = sample_batch([request])
+    (motion,) = sample_batch(trained, [request])
     assert motion.shape == (trained.cfg.window, 132)
     with pytest.raises(ValueError, match="motion must be"):
         sampler.finish(request, motion[:4])
@@ -283,16 +286,14 @@ def test_sample_batch_refuses_windows_that_cannot_share_a_pass(trained: S2Fusion
         assert r is not None
         return r
 
-    assert sample_batch([]) == []
+    assert sample_batch(trained, []) == []
     plain = request()
     with pytest.raises(ValueError, match="batch_key"):
-        sample_batch([plain, request(steps=2)])
+        sample_batch(trained, [plain, request(steps=2)])
     with pytest.raises(ValueError, match="batch_key"):
-        sample_batch([plain, request(inpaint=False)])
-    again = plain.sampler.prepare()
-    assert again is not None
-    with pytest.raises(ValueError, match="two requests of one sampler"):
-        sample_batch([plain, again])
+        sample_batch(trained, [plain, request(inpaint=False)])
+    with pytest.raises(ValueError, match="another model"):
+        sample_batch(S2Fusion(trained.cfg).eval(), [plain])
     no_known = request(inpaint=False)
     assert no_known.known is None and no_known.known_mask is None
 
@@ -380,7 +381,7 @@ def test_cold_start_padding_is_marked_invalid_to_the_model(full_model: S2Fusion)
     request = sampler.prepare()
     assert request is not None
     assert request.valid.tolist() == [[False] * (n - k) + [True] * k]
-    motion = sample_batch([request])[0]
+    motion = sample_batch(full_model, [request])[0]
 
     def direct(valid: torch.Tensor | None) -> torch.Tensor:
         with torch.no_grad():
@@ -389,8 +390,8 @@ def test_cold_start_padding_is_marked_invalid_to_the_model(full_model: S2Fusion)
                 request.points,
                 request.known,
                 request.known_mask,
-                [torch.Generator().manual_seed(2)],
-                scene_feature=request.scene_feature,
+                [torch.Generator().manual_seed(request.seed)],
+                scene_feature=full_model.encode_scene(request.crop),
                 valid=valid,
             )[0]
 
@@ -402,5 +403,5 @@ def test_cold_start_padding_is_marked_invalid_to_the_model(full_model: S2Fusion)
         if sampler.pending >= sampler.stride:
             last = sampler.prepare()
             assert last is not None
-            sampler.finish(last, sample_batch([last])[0])
+            sampler.finish(last, sample_batch(full_model, [last])[0])
     assert bool(last.valid.all())

@@ -4,8 +4,11 @@ before the latency work (commit 8578d1d). Joint positions and root translations 
 frames that are not kept (`model.layers.encode_tail`), which changes float rounding (the networks'
 outputs agree to 1e-5: tested below), and with random weights some 6D outputs are nearly
 degenerate, so Gram-Schmidt amplifies that rounding (seen: 3e-5 in 0.02 % of the numbers).
-Re-recorded once since, when the sampler began to mark cold-start padding invalid to the denoiser
-(an intended change of results; with the mark forced off, the new code met the old recording).
+Re-recorded twice since, for intended changes of results: when the sampler began to mark
+cold-start padding invalid to the denoiser (with the mark forced off, the new code met the old
+recording), and when each window's noise began to come from its own seed (`window_seed`, so any
+model backend draws the same noise for a window) instead of one generator per sampler (with that
+generator put back, the new code met the old recording exactly).
 
 Random weights (seed 0) are enough: every published number passes through the whole path (ring,
 normalisation, scene crop and cache, prior, denoiser, inpainting, guidance, FK), so an
@@ -159,5 +162,5 @@ def test_the_crop_from_the_kept_subset_is_the_crop_of_the_whole_scene() -> None:
             scene.points, heads, cfg.n_points, rng, origin=origin,
             half_width=cfg.half_width, below=cfg.below, above=cfg.above,
         )  # fmt: skip
-        assert np.array_equal(sampler._crop(heads, origin), want)
+        assert np.array_equal(sampler._crop_points(heads, origin), want)
     assert sampler._subset is not None and len(sampler._subset.points) < len(scene.points)

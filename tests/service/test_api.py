@@ -52,11 +52,20 @@ def test_auth_reasons_are_json(client: TestClient) -> None:
 def test_sampler_defaults_come_from_settings_and_requests_override_them(
     client: TestClient,
 ) -> None:
+    keys = ("steps", "stride", "guidance", "latency_budget_ms", "max_adaptive_stride")
     plain = client.post("/v1/sessions", json={"source": "ingest:"}, headers=_h(ADMIN)).json()
-    assert plain["sampler"] == {"steps": 1, "stride": 1, "guidance": False}
-    body = {"source": "ingest:", "sampler": {"steps": 2, "stride": 10, "guidance": True}}
+    assert {k: plain["sampler"][k] for k in keys} == dict(
+        zip(keys, (1, 1, False, 100.0, 4), strict=True)
+    )
+    assert plain["sampler"]["stride_effective"] == 1
+    body = {
+        "source": "ingest:",
+        "sampler": {"steps": 2, "stride": 10, "guidance": True, "latency_budget_ms": 250},
+    }
     own = client.post("/v1/sessions", json=body, headers=_h(ADMIN)).json()
-    assert own["sampler"] == {"steps": 2, "stride": 10, "guidance": True}
+    assert {k: own["sampler"][k] for k in keys} == dict(
+        zip(keys, (2, 10, True, 250.0, 10), strict=True)
+    )
     for sid in (plain["id"], own["id"]):
         assert client.delete(f"/v1/sessions/{sid}", headers=_h(ADMIN)).status_code == 204
 

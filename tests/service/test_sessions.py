@@ -14,10 +14,10 @@ from fastapi.testclient import TestClient
 
 from drivers.assembler import AssembledFrame
 from drivers.base import TRACKED_ROLES
+from model.sampler import StreamingSampler as SessionSampler
 from replay.fake_hid import FakeHidApi, FakeHidDevice
 from replay.player import HidSink, Player, PlayerOptions
 from service.app import create_app
-from service.batching import SessionSampler
 from service.core.config import Settings
 from service.models import untrained_model
 from service.scenes import flat_floor

@@ -1,4 +1,5 @@
-"""Wire format: binary layout matches the hello's description, every rotation format round-trips."""
+"""Wire format: binary layout matches the hello's description, every rotation format round-trips
+in both binary versions."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from service import ingest_wire, wire
 from service.client import decode_message
 
 
-def _frame(seed: int, *, app: int | None = None) -> wire.PublishedFrame:
+def _frame(seed: int, *, app: int | None = None, stride: int = 1) -> wire.PublishedFrame:
     rng = np.random.default_rng(seed)
     q = rng.normal(size=(22, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
@@ -31,18 +32,25 @@ def _frame(seed: int, *, app: int | None = None) -> wire.PublishedFrame:
         t_model_start_ns=3_000,
         t_model_end_ns=4_000,
         t_capture_app_ns=app,
+        stride=stride,
     )
 
 
 @given(seed=st.integers(0, 10_000), rotation=st.sampled_from(sorted(wire.ROTATION_FORMATS)),
-       positions=st.booleans())  # fmt: skip
-def test_binary_round_trip_every_format(seed: int, rotation: str, positions: bool) -> None:
-    f = _frame(seed, app=123_456)
-    opts = wire.StreamOptions("binary", rotation, positions)
+       positions=st.booleans(), version=st.sampled_from([1, 2]),
+       stride=st.integers(1, wire.MAX_STRIDE))  # fmt: skip
+def test_binary_round_trip_every_format(
+    seed: int, rotation: str, positions: bool, version: int, stride: int
+) -> None:
+    f = _frame(seed, app=123_456, stride=stride)
+    opts = wire.StreamOptions("binary", rotation, positions, binary_version=version)
     data = wire.encode_binary(f, opts, 5_000)
-    assert data[:4] == b"S2P1"
-    assert len(data) == wire.binary_layout(rotation, positions)["size"]
+    assert data[:4] == f"S2P{version}".encode()
+    assert struct.unpack_from("<H", data, 4)[0] == version
+    assert len(data) == wire.binary_layout(rotation, positions, version)["size"]
+    assert len(data) == wire.binary_size(rotation, positions, version)
     d = wire.decode_binary(data)
+    assert d.stride == (stride if version == 2 else 1)  # v1 has no room for it
     assert (d.seq, d.t_capture_ns, d.t_publish_ns, d.t_capture_app_ns) == (
         seed,
         1_000,
@@ -77,11 +85,12 @@ def test_rot6d_is_the_first_two_columns() -> None:
     np.testing.assert_allclose(r6[:, 3:], f.local_rot[:, :, 1], atol=1e-7)
 
 
-def test_layout_offsets_match_the_struct() -> None:
+@pytest.mark.parametrize("version", [1, 2])
+def test_layout_offsets_match_the_struct(version: int) -> None:
     f = _frame(1)
-    opts = wire.StreamOptions("binary", "quat", True)
+    opts = wire.StreamOptions("binary", "quat", True, binary_version=version)
     data = wire.encode_binary(f, opts, 99)
-    layout = {x["name"]: x for x in wire.binary_layout("quat", True)["fields"]}
+    layout = {x["name"]: x for x in wire.binary_layout("quat", True, version)["fields"]}
     assert struct.unpack_from("<q", data, layout["t_publish_ns"]["offset"])[0] == 99
     assert struct.unpack_from("<Q", data, layout["seq"]["offset"])[0] == 1
     joints = np.frombuffer(data, "<f4", 66, layout["joints"]["offset"]).reshape(22, 3)
@@ -96,8 +105,9 @@ def test_json_frame_decodes_to_the_same_arrays() -> None:
     assert {"seq", "t_capture_ns", "t_publish_ns", "root_translation", "rotations", "joints",
             "flags", "latency_ms"} <= set(msg)  # fmt: skip
     assert msg["latency_ms"]["total"] == pytest.approx(0.005)
+    assert msg["stride"] == 1
     d = decode_message(text, "matrix")
-    assert isinstance(d, wire.DecodedFrame)
+    assert isinstance(d, wire.DecodedFrame) and d.stride == 1
     np.testing.assert_allclose(d.rotations, f.rotations("matrix"), atol=1e-6)
     assert d.t_capture_app_ns == 77
 
@@ -105,9 +115,13 @@ def test_json_frame_decodes_to_the_same_arrays() -> None:
 @pytest.mark.parametrize(
     "data, match",
     [
-        (b"XXXX" + bytes(100), "not an S2P1"),
-        (b"S2P1", "not an S2P1"),
-        (b"S2P1" + bytes(200), "version 0"),
+        (b"XXXX" + bytes(100), "not a pose frame: 104 bytes starting b'XXXX'"),
+        (b"S2P3" + bytes(100), "not a pose frame.*reads S2P1 \\(version 1\\), S2P2"),
+        (b"S2P1", "S2P1 frame of 4 bytes, its header needs 80"),
+        (b"S2P2" + bytes(60), "S2P2 frame of 64 bytes, its header needs 84"),
+        (b"S2P1" + bytes(200), "S2P1 frame with version 0"),
+        (b"S2P2" + struct.pack("<H", 1) + bytes(200), "S2P2 frame with version 1"),
+        (b"S2P1" + struct.pack("<H", 2) + bytes(200), "S2P1 frame with version 2"),
     ],
 )
 def test_malformed_binary_is_a_clear_error(data: bytes, match: str) -> None:
@@ -122,6 +136,8 @@ def test_bad_options_name_the_accepted_values() -> None:
         wire.StreamOptions(format="xml")
     with pytest.raises(ValueError, match="max_rate"):
         wire.StreamOptions(max_rate=0)
+    with pytest.raises(ValueError, match="binary_version must be 1 or 2, got 3"):
+        wire.StreamOptions(binary_version=3)
 
 
 def test_ingest_binary_and_json_round_trip() -> None:

@@ -12,7 +12,7 @@ import torch
 
 from drivers.assembler import AssembledFrame
 from drivers.base import TRACKED_ROLES
-from service.batching import SessionSampler
+from model.sampler import StreamingSampler as SessionSampler
 from service.models import untrained_model
 from service.scenes import flat_floor
 from service.wire import PublishedFrame

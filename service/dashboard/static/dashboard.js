@@ -64,6 +64,9 @@ function renderSessions(rows) {
     cell(tr, s.state + (s.reason ? `: ${s.reason}` : ""), `state state-${s.state}`);
     cell(tr, s.fps.toFixed(1), "num fps");
     cell(tr, String(s.published), "num published");
+    const raised = s.stride > s.stride_requested;
+    cell(tr, raised ? `${s.stride} (raised from ${s.stride_requested})` : String(s.stride),
+      raised ? "num stride state-degraded" : "num stride");
     const drops = Object.entries(s.drops).filter(([, n]) => n).map(([k, n]) => `${k} ${n}`);
     cell(tr, drops.length ? drops.join(", ") : "0", "drops");
     cell(tr, String(s.subscribers), "num subscribers");
