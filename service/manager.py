@@ -101,6 +101,14 @@ class SessionManager:
         (admission needs it; the first window would pay for it)."""
         scene = flat_floor() if model.model.uses_scene else None
         st = self.settings
+        first = (
+            f"; the first start with these weights exports their graphs into "
+            f"{st.model_cache_dir} (about 30 s on two cores)"
+            if st.model_runtime == "onnx"
+            else ""
+        )
+        log.info("warming up the model (%s backend, %s runtime%s)",
+                 st.model_backend, st.model_runtime, first)  # fmt: skip
         self.worker.warm_up(
             lambda: StreamingSampler(
                 model.model, scene, stride=1, steps=st.sampler_steps,
