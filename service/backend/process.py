@@ -24,11 +24,50 @@ import time
 from collections.abc import Sequence
 from multiprocessing.connection import Connection
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
+
+import numpy as np
 
 from model.sampler import WindowModel, WindowRequest, WindowResult
 
 log = logging.getLogger(__name__)
+
+
+class _Array(NamedTuple):
+    """A tensor on the wire: numpy pickles about ten times faster than torch's storages."""
+
+    array: np.ndarray
+
+
+class _Data(NamedTuple):
+    cls: type
+    fields: dict[str, Any]
+
+
+def _pack(obj: Any) -> Any:
+    """Requests and results for the pipe: tensors as numpy arrays, dataclasses field by field."""
+    import torch
+
+    if isinstance(obj, torch.Tensor):
+        return _Array(obj.detach().cpu().numpy())
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        fields = {f.name: _pack(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return _Data(type(obj), fields)
+    if isinstance(obj, list):
+        return [_pack(x) for x in obj]
+    return obj
+
+
+def _unpack(obj: Any) -> Any:
+    import torch
+
+    if isinstance(obj, _Array):
+        return torch.from_numpy(obj.array)
+    if isinstance(obj, _Data):
+        return obj.cls(**{k: _unpack(v) for k, v in obj.fields.items()})
+    if isinstance(obj, list):
+        return [_unpack(x) for x in obj]
+    return obj
 
 
 class _Child:
@@ -56,9 +95,9 @@ class _Child:
             self.conn.send(("model", key, model))
             self._reply()
             self.models.add(key)
-        self.conn.send(("run", key, list(requests)))
+        self.conn.send(("run", key, _pack(list(requests))))
         results, cpu_s = self._reply()
-        return results, float(cpu_s)
+        return _unpack(results), float(cpu_s)
 
     def _reply(self) -> Any:
         status, value = self.conn.recv()
@@ -122,6 +161,8 @@ class ProcessBackend:
         try:
             results, cpu_s = child.call(model, requests)
         except (EOFError, OSError) as exc:
+            child.proc.kill()  # make sure it is gone, so that `_take` replaces it
+            child.proc.join(timeout=5)
             raise RuntimeError(f"the model process ended during a window ({exc!r})") from None
         finally:
             self._free.put(child)
@@ -177,9 +218,12 @@ def _serve(conn: Connection, runtime: str, threads: int, cache_dir: Path | None)
                 continue
             model = models[key]
             # The batch key names the parent's model object; here it is this copy.
-            own = [dataclasses.replace(r, key=r.key._replace(model=id(model))) for r in payload]
             t0 = time.thread_time()
-            results = backend.run(model, own) if own else []
+            own = [
+                dataclasses.replace(r, key=r.key._replace(model=id(model)))
+                for r in _unpack(payload)
+            ]
+            results = _pack(backend.run(model, own)) if own else []
             conn.send(("ok", (results, time.thread_time() - t0)))
         except Exception as exc:  # the window fails, the process stays
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
