@@ -42,7 +42,6 @@ from service.wire import FrameFlag, PublishedFrame
 
 log = logging.getLogger(__name__)
 
-FRAME_MS = 1000.0 / 30.0
 EWMA = 0.1  # weight of the newest measurement in the per-window cost and load averages
 ACTIVE_NS = 2_000_000_000  # a session that handed in a frame this recently counts as streaming
 
@@ -95,7 +94,7 @@ class ModelJob:
     seq: int = 0
     cap: int = 1  # most frames the inbox holds (set by the worker)
     stride: int = 1  # effective: the sampler's own, or raised under load
-    busy: bool = False  # a worker thread is running this session's window
+    busy: bool = False  # a worker thread runs the window of the session now
     reset_requested: bool = False
     flush_requested: bool = False
     resumed: bool = False
@@ -415,10 +414,12 @@ class ModelWorker:
         """
         p = self.policy
         budget = self.budget_ms(job)
+        fps = float(job.sampler.model.cfg.fps)
+        frame_ms = 1000.0 / fps
         t_end = frames[0].t_model_end_ns
         late_ms = (t_end - frames[0].t_capture_ns) / 1e6
         waited_ms = (t_start_ns - frames[-1].t_capture_ns) / 1e6
-        backlog = len(frames) > job.stride or waited_ms > FRAME_MS / 2
+        backlog = len(frames) > job.stride or waited_ms > frame_ms / 2
         since_change = (t_end - job.changed_ns) / 1e9
         if late_ms > budget and backlog:
             job.calm_since_ns = None
@@ -432,10 +433,10 @@ class ModelWorker:
         calm = (t_end - job.calm_since_ns) / 1e9 >= p.calm_s
         if not (calm or late_ms > budget) or since_change < p.hold_s:
             return
-        if late_ms - FRAME_MS > 0.9 * budget:
+        if late_ms - frame_ms > 0.9 * budget:
             return  # one frame less to wait for would still miss it
         lower = job.stride - 1
-        extra = (30.0 / lower - 30.0 / job.stride) * self.window_ms / 1000.0 / self.workers
+        extra = (fps / lower - fps / job.stride) * self.window_ms / 1000.0 / self.workers
         if self.load + extra <= p.headroom:
             self._set_stride(job, lower, t_end)
 

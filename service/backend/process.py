@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
+import torch
 
 from model.sampler import WindowModel, WindowRequest, WindowResult
 
@@ -46,8 +47,6 @@ class _Data(NamedTuple):
 
 def _pack(obj: Any) -> Any:
     """Requests and results for the pipe: tensors as numpy arrays, dataclasses field by field."""
-    import torch
-
     if isinstance(obj, torch.Tensor):
         return _Array(obj.detach().cpu().numpy())
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
@@ -59,8 +58,6 @@ def _pack(obj: Any) -> Any:
 
 
 def _unpack(obj: Any) -> Any:
-    import torch
-
     if isinstance(obj, _Array):
         return torch.from_numpy(obj.array)
     if isinstance(obj, _Data):
@@ -196,8 +193,6 @@ class ProcessBackend:
 
 def _serve(conn: Connection, runtime: str, threads: int, cache_dir: Path | None) -> None:
     """The child's loop: ("model", key, model) | ("run", key, requests) | ("stop", …)."""
-    import torch
-
     from service.backend.inprocess import InProcessBackend
 
     torch.set_num_threads(threads)
