@@ -39,5 +39,19 @@ eval-report: $(STAMP)
 	  --bandai $(DATA)/bandai-namco-1 $(DATA)/bandai-namco-2 --cmu $(DATA)/cmu-02 \
 	  --out $(EVAL_OUT) --history $(HISTORY) $(EVAL_ARGS)
 
+# Training on a GPU machine (docs/training.md, "On a GPU"): the mocap cache packed small enough
+# to travel with the working tree (build/gpu is git-ignored), and the command to run there, which
+# needs only a python with torch and numpy (no .venv). GPU_RUN is the run folder (run the same
+# command again to continue); GPU_ARGS go to `python -m model.train_gpu`.
+PACK_CACHE ?= /tmp/s2cache
+GPU_RUN ?= runs/gpu
+GPU_ARGS ?=
+.PHONY: gpu-pack train-gpu
+gpu-pack: $(STAMP)
+	$(BIN)/python -m model.pack --cache $(PACK_CACHE) --out build/gpu/pack.npz
+
+train-gpu:
+	bench/gpu_train.sh $(GPU_RUN) $(GPU_ARGS)
+
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -121,6 +121,7 @@ SWITCHES = (
     ("penetration-guidance", "guidance.penetration"),
     ("phase-guidance", "guidance.phase"),
     ("hand-alignment", "align_hands"),
+    ("foot-alignment", "align_feet"),
 )
 
 
@@ -362,7 +363,7 @@ def worst_clips(run: dict[str, Any], k: int = 5) -> list[dict[str, Any]]:
 
 SETTING_KEYS = ("mode", "stride", "steps", "guidance", "guidance.penetration", "guidance.phase",
                 "use_prior", "scene.floor_anchor", "prior.temperature", "align_hands",
-                "world_offset_m", "seed")  # fmt: skip
+                "align_feet", "world_offset_m", "seed")  # fmt: skip
 NOTE = (
     "Metrics: per-clip values averaged weighted by frame count; MPJRE is the geodesic angle; "
     "the scene of each clip is its ground plane plus seeded furniture clear of the motion."

@@ -25,6 +25,13 @@ Per dataset:
   these three datasets qualify). Target >= 0.99.
 - tracker_offset_spread_deg: per clip and tracker (head, wrists), the offsets R_src^T R_smpl over
   frames and their angle from their mean; median / p95 / max over all frames. Target: median <= 2.
+
+Beside the corpus, "fixtures": the synthetic BVH files of the skeleton conventions users export
+(tests/model/data/conventions.py: CMU's two BVH flavours, Mixamo, LAFAN1, Rokoko, Blender Rigify,
+SlimeVR, a Z-up file), each through the same path: map_found (the joint map is the expected one;
+otherwise map_differences lists SMPL joint -> [found, expected]), the up axis read, error (when
+the path failed), bone_angle_deg (every SMPL bone that follows one source bone, against the
+fixture's own FK; target p95 <= 3) and tracker_offset_spread_deg (largest, head and wrists).
 """
 
 from __future__ import annotations
@@ -43,6 +50,10 @@ from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:  # run as a script: the repository's packages (and tests) first
+    sys.path.insert(0, str(REPO))
 
 DATASETS = ("bandai-namco-1", "bandai-namco-2", "cmu-02")
 NOT_STANDING = ("lie", "lying", "crawl", "roll", "sit", "floor", "getup", "kneel")
@@ -317,6 +328,38 @@ def _per_bone_scaled(
     return out
 
 
+# --- the conventions' fixtures ---------------------------------------------------------------
+
+
+def fixtures_report() -> dict[str, Any]:
+    """Each convention's fixture through read_mocap -> retarget (see the module docstring)."""
+    import tempfile
+
+    from tests.model.data.conventions import CONVENTIONS, evaluate
+
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as folder:
+        for c in CONVENTIONS:
+            try:
+                o = evaluate(c, Path(folder))
+            except Exception as exc:  # a failing convention is reported, not fatal
+                out[c.name] = {"map_found": False, "error": repr(exc)[:300], "notes": c.notes}
+                continue
+            diff = {k: [o.joint_map.get(k), v] for k, v in c.expected.items()
+                    if o.joint_map.get(k) != v}  # fmt: skip
+            angles = np.concatenate(list(o.bone_deg.values()))
+            out[c.name] = {
+                "map_found": not diff,
+                **({"map_differences": diff} if diff else {}),
+                "up_axis": o.up_axis,
+                "bones_checked": len(o.bone_deg),
+                "bone_angle_deg": _stats(angles),
+                "tracker_offset_spread_deg": float(f"{o.tracker_spread_deg:.4g}"),
+                "notes": c.notes,
+            }
+    return out
+
+
 # --- driver ------------------------------------------------------------------------------------
 
 
@@ -408,6 +451,7 @@ def main() -> int:
         "seconds": round(time.perf_counter() - t0, 1),
     }
     out.update(summarise(results))
+    out["fixtures"] = fixtures_report()
     print(json.dumps(out, indent=1))
     return 0
 

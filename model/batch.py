@@ -2,7 +2,8 @@
 
 The window frame is the one `model.signals.normalize_window` produces (the head's horizontal
 position at the window's first frame at the origin, optionally its yaw removed). The body's rest
-offsets are not per batch: they are a buffer of the model.
+offsets are not per batch: they are a buffer of the model; a body-scale augmented batch records
+each window's scale (its joints are on the model's skeleton × scale).
 """
 
 from __future__ import annotations
@@ -22,7 +23,9 @@ class Batch:
     """features (B,N,54) tracker signal; motion (B,N,132) target local rot6d, joint 0 global;
     joints (B,N,22,3) target positions; root (B,N,3) pelvis positions; scene_points (B,P,3) or
     None (cropped and normalised like the trackers); mask (B,N) bool, True on valid frames;
-    world_dy (B,) or None: the vertical world offset each window was drawn with (augmentation)."""
+    world_dy (B,) or None: the vertical world offset each window was drawn with (augmentation);
+    scale (B,) or None (all 1): each window's body scale — joints and root are FK of motion on
+    the rest offsets × scale, while motion, scale-free, is what the model's losses compare."""
 
     features: Tensor
     motion: Tensor
@@ -31,6 +34,7 @@ class Batch:
     scene_points: Tensor | None
     mask: Tensor
     world_dy: Tensor | None = None
+    scale: Tensor | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -66,6 +70,9 @@ class Batch:
         dy = self.world_dy
         if dy is not None and tuple(dy.shape) != (b,):
             raise ValueError(f"Batch.world_dy: expected shape ({b},), got {tuple(dy.shape)}")
+        s = self.scale
+        if s is not None and tuple(s.shape) != (b,):
+            raise ValueError(f"Batch.scale: expected shape ({b},), got {tuple(s.shape)}")
 
     def without_world_offset(self, rows: Tensor) -> Batch:
         """A copy with the vertical world offset taken back out of `rows` (B,) bool: their
@@ -82,7 +89,9 @@ class Batch:
         if sp is not None:
             sp = sp.clone()
             sp[..., 1] -= dy[:, None]
-        return Batch(features, self.motion, joints, root, sp, self.mask, self.world_dy - dy)
+        return Batch(
+            features, self.motion, joints, root, sp, self.mask, self.world_dy - dy, self.scale
+        )
 
     def to(self, device: torch.device | str) -> Batch:
         sp = self.scene_points
@@ -94,6 +103,7 @@ class Batch:
             scene_points=None if sp is None else sp.to(device),
             mask=self.mask.to(device),
             world_dy=None if self.world_dy is None else self.world_dy.to(device),
+            scale=None if self.scale is None else self.scale.to(device),
         )
 
     @staticmethod
@@ -121,4 +131,14 @@ class Batch:
                 if all(it.world_dy is not None for it in items)
                 else None
             ),
+            scale=_collate_scale(items),
         )
+
+
+def _collate_scale(items: list[Batch]) -> Tensor | None:
+    """The windows' scales, 1 for items without one; None when no item has one."""
+    ref = next((it.scale for it in items if it.scale is not None), None)
+    if ref is None:
+        return None
+    scales = [ref.new_ones(it.batch_size) if it.scale is None else it.scale for it in items]
+    return torch.cat(scales)

@@ -142,6 +142,19 @@ class TrainConfig:
     # lr / cooldown at its final step (0: constant after warm-up, as before). The schedule reads
     # the run's total steps, so a run resumed with another --steps moves its cool-down with it.
     cooldown: int = 0
+    # Augmentations of training windows (model.augment; all off by default, and validation
+    # windows are never augmented): the probability a window is mirrored left-right; the body
+    # scale s ~ U[min, max] (bones and root path); the playback speed, log-uniform in [min, max];
+    # tracker position noise (m per axis), rotation noise (deg per axis, in the tracker's frame)
+    # and dropout (a lost sample holds the previous one), as `s2stream data to-recording` has them.
+    mirror: float = 0.0
+    body_scale_min: float = 1.0
+    body_scale_max: float = 1.0
+    speed_min: float = 1.0
+    speed_max: float = 1.0
+    tracker_pos_noise_m: float = 0.0
+    tracker_rot_noise_deg: float = 0.0
+    tracker_dropout: float = 0.0
     seed: int = 0
 
 
@@ -157,6 +170,9 @@ class S2FusionConfig:
     use_pae: bool = True
     # Published poses: each arm bent and swung so its wrist lands on its tracker (model.arm_ik).
     align_hands: bool = True
+    # Published poses: no knee, ankle or toe under the ground, a planted foot held still
+    # (model.foot_align). Configs saved before it lack the key: loading gives the default.
+    align_feet: bool = True
     prior: PriorConfig = field(default_factory=PriorConfig)
     pae: PaeConfig = field(default_factory=PaeConfig)
     denoiser: DenoiserConfig = field(default_factory=DenoiserConfig)
@@ -197,6 +213,7 @@ class S2FusionConfig:
             raise ValueError(f"train.cold_start must be in [0, 1], got {tr.cold_start}")
         if tr.cooldown < 0:
             raise ValueError(f"train.cooldown must be >= 0 steps, got {tr.cooldown}")
+        _validate_augmentation(tr)
         if not 0 < tr.t_focus_max < d.timesteps:
             raise ValueError(
                 f"train.t_focus_max must be in (0, {d.timesteps}), got {tr.t_focus_max}"
@@ -210,6 +227,20 @@ class S2FusionConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> S2FusionConfig:
         return _build(cls, data, "config")
+
+
+def _validate_augmentation(tr: TrainConfig) -> None:
+    if not 0.0 <= tr.mirror <= 1.0:
+        raise ValueError(f"train.mirror must be in [0, 1], got {tr.mirror}")
+    for name in ("body_scale", "speed"):
+        lo, hi = getattr(tr, f"{name}_min"), getattr(tr, f"{name}_max")
+        if not 0.0 < lo <= hi:
+            raise ValueError(f"train.{name}_min/max must satisfy 0 < min <= max, got {lo}, {hi}")
+    for name in ("tracker_pos_noise_m", "tracker_rot_noise_deg"):
+        if getattr(tr, name) < 0:
+            raise ValueError(f"train.{name} must be >= 0, got {getattr(tr, name)}")
+    if not 0.0 <= tr.tracker_dropout < 1.0:
+        raise ValueError(f"train.tracker_dropout must be in [0, 1), got {tr.tracker_dropout}")
 
 
 T = TypeVar("T")

@@ -8,6 +8,8 @@ moves each window's world at random (yaw about +Y and a vertical offset, togethe
 synthesized scene), which changes the tracker features, so they are computed per batch
 (vectorised torch: FK, `trackers_from_fk`, `normalize_window`, `tracker_features`); stored
 windows would also cost ~40x the space (N=120 frames per window at stride 10, ~1 GB for Bandai).
+Training batches may also be augmented (`model.augment`: mirroring, body scale, time warping,
+tracker noise and dropout); validation batches never are.
 
 The validation split is by clip (never windows of one clip on both sides), deterministic for a
 seed, and stratified: clips are ordered by stratum (Bandai `labels.json` content and style where
@@ -21,6 +23,7 @@ import hashlib
 import json
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -30,11 +33,20 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from model.augment import (
+    Augmentation,
+    WindowDraws,
+    interpolate_frames,
+    mirror_positions,
+    mirror_rotations,
+    scale_body,
+    warp_times,
+)
 from model.batch import Batch
 from model.config import S2FusionConfig
 from model.data.readers import find_mocap_files, read_mocap
 from model.data.retarget import retarget
-from model.rotations import matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
+from model.rotations import matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix, rot6d_to_quat
 from model.scene import crop_scene
 from model.scene_synthesis import SynthesisConfig, synthesize_scene
 from model.signals import normalize_window, tracker_features, trackers_from_fk, yaw_matrix
@@ -313,6 +325,8 @@ class WindowDataset:
         self.offsets = torch.tensor(body.offsets, dtype=torch.float32)
         self._local6d = torch.from_numpy(cache.local6d)
         self._root = torch.from_numpy(cache.root)
+        self._quat: torch.Tensor | None = None
+        self._quat_lock = threading.Lock()
 
     def describe(self) -> dict[str, object]:
         """For the checkpoint's training-data record."""
@@ -335,11 +349,14 @@ class WindowDataset:
         scene: bool | None = None,
         offset: bool = False,
         cold_start: float = 0.0,
+        augmentation: Augmentation | None = None,
     ) -> Batch:
         """Random windows of a split; offset: the random vertical world offset even without a
         scene (the no-scene ablation must see the augmentations the full denoiser sees);
         cold_start: this fraction of windows padded like a stream's first frames
-        (`TrainConfig.cold_start`)."""
+        (`TrainConfig.cold_start`); augmentation: training windows only."""
+        if split != "train" and augmentation is not None and augmentation.active:
+            raise ValueError(f"{split} windows are never augmented")
         index = self.train if split == "train" else self.val
         if len(index) == 0:
             raise ValueError(f"no {split} windows")
@@ -350,7 +367,9 @@ class WindowDataset:
             real = rng.integers(1, n, size=batch_size)
             pad = np.where(rng.random(batch_size) < cold_start, n - real, 0)
         clips, starts = index.clip[pick], index.start[pick]
-        return self.batch(clips, starts, rng, scene=scene, offset=offset, pad=pad)
+        return self.batch(
+            clips, starts, rng, scene=scene, offset=offset, pad=pad, augmentation=augmentation
+        )
 
     def batch(
         self,
@@ -362,29 +381,40 @@ class WindowDataset:
         augment: bool = True,
         offset: bool = False,
         pad: np.ndarray | None = None,
+        augmentation: Augmentation | None = None,
     ) -> Batch:
         """The windows starting at `starts` of `clips`, in the window frame. augment=False keeps
         the captured world (no yaw, no offset; the scene still gets seeded furniture); offset:
         draw the vertical world offset also when there is no scene; pad (B,): at least this many
-        leading frames are padding (repeats of the first real frame, masked)."""
+        leading frames are padding (repeats of the first real frame, masked); augmentation:
+        mirrored / scaled / time-warped bodies and corrupted trackers (`model.augment`), its
+        per-window draws taken from `rng` first."""
+        aug = augmentation if augmentation is not None and augmentation.active else None
+        draws = aug.draw(rng, len(clips)) if aug is not None else WindowDraws()
         cfg = self.cfg
         n = cfg.window
         with_scene = cfg.use_scene if scene is None else scene
         position = np.arange(n)[None]
         # Leading padding: before the clip's first frame, or asked for (cold start).
         lead = np.maximum(-starts, 0 if pad is None else pad)[:, None]
-        rel = starts[:, None] + np.maximum(position, lead)  # (B, N) frame within its clip
-        length = self.cache.clip_start[clips + 1] - self.cache.clip_start[clips]
-        frame = self.cache.clip_start[clips][:, None] + np.minimum(rel, length[:, None] - 1)
         mask = torch.from_numpy(position >= lead)
-        local = rot6d_to_matrix(self._local6d[frame].reshape(*frame.shape, NUM_JOINTS, 6))
-        g_rot, joints = forward_kinematics(local, self._root[frame], self.offsets)
+        local, root = self._frames(clips, starts, lead[:, 0], draws.speed)
+        if draws.mirror is not None:
+            flip = torch.from_numpy(np.flatnonzero(draws.mirror))
+            local[flip] = mirror_rotations(local[flip])
+            root[flip] = mirror_positions(root[flip])
+        g_rot, joints = forward_kinematics(local, root, self.offsets)
+        scale = None if draws.scale is None else torch.from_numpy(draws.scale).float()
+        if scale is not None:
+            joints = scale_body(joints, scale)
         yaw, dy, points = self._world(joints.numpy(), rng, with_scene, augment, offset)
         turn = yaw_matrix(torch.from_numpy(yaw).float())[:, None, None]  # (B, 1, 1, 3, 3)
         g_rot = turn @ g_rot
         joints = (turn @ joints.unsqueeze(-1)).squeeze(-1)
         joints[..., 1] += torch.from_numpy(dy).float()[:, None, None]
         t_rot, t_pos = trackers_from_fk(g_rot, joints)
+        if aug is not None and aug.trackers:
+            t_rot, t_pos = aug.corrupt_trackers(t_rot, t_pos, rng)
         rot_n, pos_n, wf = normalize_window(t_rot, t_pos, remove_yaw=cfg.remove_yaw)
         features = tracker_features(rot_n, pos_n, cfg.fps)
         joints_n = joints - wf.origin[:, None, None, :]
@@ -399,7 +429,7 @@ class WindowDataset:
             if scene_pts is not None:
                 scene_pts = (inv[:, None] @ scene_pts.unsqueeze(-1)).squeeze(-1)
         local = torch.cat([root_rot[:, :, None], local[:, :, 1:]], dim=2)
-        motion = matrix_to_rot6d(local).reshape(*frame.shape, -1)
+        motion = matrix_to_rot6d(local).reshape(*mask.shape, -1)
         return Batch(
             features=features,
             motion=motion,
@@ -408,7 +438,38 @@ class WindowDataset:
             scene_points=scene_pts,
             mask=mask,
             world_dy=torch.from_numpy(dy).float(),
+            scale=scale,
         )
+
+    def _frames(
+        self, clips: np.ndarray, starts: np.ndarray, lead: np.ndarray, speed: np.ndarray | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Local rotations (B, N, 22, 3, 3) and roots (B, N, 3) of the windows' frames: the
+        cached frames themselves, or (speed) resampled at fractional frame indices."""
+        n = self.cfg.window
+        first = self.cache.clip_start[clips]
+        length = self.cache.clip_start[clips + 1] - first
+        if speed is None:
+            rel = starts[:, None] + np.maximum(np.arange(n)[None], lead[:, None])
+            frame = first[:, None] + np.minimum(rel, length[:, None] - 1)
+            six = self._local6d[frame].reshape(*frame.shape, NUM_JOINTS, 6)
+            return rot6d_to_matrix(six), self._root[frame]
+        t = warp_times(starts + lead, n - lead, length, n, speed)
+        i0 = np.floor(t).astype(np.int64)
+        i1 = np.minimum(i0 + 1, length[:, None] - 1)
+        f0, f1 = first[:, None] + i0, first[:, None] + i1
+        quat, alpha = self._quats(), torch.from_numpy(t - i0).float()
+        return interpolate_frames(quat[f0], quat[f1], self._root[f0], self._root[f1], alpha)
+
+    def _quats(self) -> torch.Tensor:
+        """The cache's rotations as quaternions (F, 22, 4), converted once on first use (time
+        warping slerps them; converting the sampled frames every batch cost more than the FK)."""
+        with self._quat_lock:  # prefetching threads (LoopSettings.data_threads) share it
+            if self._quat is None:
+                # In chunks: bounded temporaries on the full corpus.
+                six = self._local6d.reshape(-1, NUM_JOINTS, 6)
+                self._quat = torch.cat([rot6d_to_quat(c) for c in six.split(65536)])
+            return self._quat
 
     def _world(
         self,

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from model.body_scale import BodyScale, StatureEstimator
 from model.config import S2FusionConfig
 from model.sampler import (
     OfflineResult,
@@ -40,6 +41,7 @@ OVERRIDE_KEYS = (
     "scene.floor_anchor",
     "prior.temperature",
     "align_hands",
+    "align_feet",
 )
 _BOOL_WORDS = {"true": True, "on": True, "1": True, "false": False, "off": False, "0": False}
 
@@ -93,6 +95,7 @@ def apply(model: WindowModel, settings: InferenceSettings) -> dict[str, object]:
         cfg,
         use_prior=bool(o.get("use_prior", cfg.use_prior)),
         align_hands=bool(o.get("align_hands", cfg.align_hands)),
+        align_feet=bool(o.get("align_feet", cfg.align_feet)),
         stride=int(o.get("stride", cfg.stride)),
         guidance=dataclasses.replace(
             cfg.guidance,
@@ -129,17 +132,20 @@ def resolved(cfg: S2FusionConfig, settings: InferenceSettings) -> dict[str, obje
         "scene.floor_anchor": cfg.scene.floor_anchor and cfg.use_scene,
         "prior.temperature": cfg.prior.temperature,
         "align_hands": cfg.align_hands,
+        "align_feet": cfg.align_feet,
         "overrides": dict(settings.overrides),
     }
 
 
 @dataclass
 class ClipJob:
-    """One clip's tracker poses (T, 3, 3) / (T, 3, 4) and the scene its sampler crops."""
+    """One clip's tracker poses (T, 3, 3) / (T, 3, 4), the scene its sampler crops, and the
+    user's size its sampler is told (`StreamingSampler`'s body)."""
 
     tracker_pos: np.ndarray
     tracker_quat: np.ndarray
     scene: Scene | None
+    body: BodyScale | StatureEstimator = field(default_factory=BodyScale)
 
 
 @dataclass
@@ -207,6 +213,7 @@ def _sampler(
         stride=settings.stride,
         guidance=settings.guidance,
         steps=settings.steps,
+        body=job.body,
     )
 
 

@@ -10,6 +10,11 @@ The evaluation scene is a given scene file (already in the motion's world), or e
 ground plane plus seeded furniture clear of the motion (`scene_synthesis.EVAL_SYNTHESIS`, no yaw,
 no vertical offset); `world_offset` lifts motion AND scene together (the ±0.3 m
 scene-awareness check: a model that reads the floor from the scene is unaffected).
+
+Body size: `body_scale` S builds the ground truth on the ×S skeleton (bones and root translation
+scaled about the floor, so the feet stay on it; rotations unchanged), and `assume_scale` chooses
+what the model is told (`model.body_scale`): the true S, S from a calibration capture, the online
+estimate, or nothing (S = 1).
 """
 
 from __future__ import annotations
@@ -25,7 +30,10 @@ from typing import Literal
 import numpy as np
 import torch
 
+from drivers.base import Role, TrackerSample
+from drivers.calibration import EYE_HEIGHT_RATIO, calibrate, calibration_pose, rest_stature
 from model.baseline import Baseline
+from model.body_scale import BodyScale, StatureEstimator
 from model.data.readers import find_mocap_files, read_mocap
 from model.data.retarget import retarget
 from model.eval_batch import DEFAULT_SETTINGS, ClipJob, InferenceSettings, resolved, run_batched
@@ -34,10 +42,12 @@ from model.rotations import matrix_to_rot6d
 from model.s2fusion import S2Fusion
 from model.sampler import OfflineResult
 from model.scene import Scene
-from model.scene_synthesis import EVAL_SYNTHESIS, synthesize_scene, with_offset
-from model.skeleton import NUM_JOINTS
+from model.scene_synthesis import EVAL_SYNTHESIS, contact_height, synthesize_scene, with_offset
+from model.skeleton import HEAD, LEFT_WRIST, NUM_JOINTS, RIGHT_WRIST
 
 Mode = Literal["streaming", "offline"]
+AssumeScale = Literal["true", "calibrated", "estimated", "none"]
+ASSUME_SCALES: tuple[AssumeScale, ...] = ("true", "calibrated", "estimated", "none")
 Log = Callable[[str], None]
 # Shown in the printed table, in this order (all keys are written to the JSON).
 TABLE_KEYS = (
@@ -117,6 +127,69 @@ def lifted(gt: GroundTruth, world_offset: float) -> GroundTruth:
     )
 
 
+def scaled(gt: GroundTruth, s: float, floor: float) -> GroundTruth:
+    """The clip on the ×S skeleton: every position scaled by S about the floor point below the
+    world origin (bones, root and trackers; feet stay on the floor), rotations unchanged."""
+    if s == 1.0:
+        return gt
+    f = np.array([0.0, floor, 0.0])
+    return dataclasses.replace(
+        gt,
+        joints=f + s * (gt.joints - f),
+        tracker_pos=(f + s * (gt.tracker_pos - f)).astype(gt.tracker_pos.dtype),
+    )
+
+
+def ground_floor(gt: GroundTruth, scene: Scene | None) -> float:
+    """The floor a clip's body stands on: the given scene's, else the contact height the
+    synthesized evaluation scene puts its floor at."""
+    if scene is not None:
+        return float(scene.floor_height)
+    return float(contact_height(gt.joints, EVAL_SYNTHESIS.contact_percentile))
+
+
+def calibrated_scale(s: float, seed: int = 0, noise_m: float = 0.005) -> float:
+    """S as `drivers.calibration.calibrate` measures it from a 1 s T-pose capture of the ×S
+    body: the headset at eye level (`EYE_HEIGHT_RATIO` of the stature) 10 cm in front of the
+    head joint, the grips on the wrists, each sample with `noise_m` of Gaussian position noise,
+    the floor at y = 0 (stage space) given."""
+    rng = np.random.default_rng(seed)
+    stature = s * rest_stature()
+    _, rest = calibration_pose("tpose")
+    foot = min(rest[10, 1], rest[11, 1]) - 0.055
+    joints = (rest - np.array([0.0, foot, 0.0])) * s
+    eye = joints[HEAD] + np.array([0.0, EYE_HEIGHT_RATIO * stature - joints[HEAD, 1], 0.10])
+    where = {
+        Role.HEAD: eye,
+        Role.LEFT_HAND: joints[LEFT_WRIST],
+        Role.RIGHT_HAND: joints[RIGHT_WRIST],
+    }
+    capture = [
+        TrackerSample(
+            role=role,
+            t_host_ns=i * 11_111_111,
+            position=p + rng.normal(scale=noise_m, size=3),
+            orientation=np.array([0.0, 0.0, 0.0, 1.0]),
+        )
+        for i in range(90)
+        for role, p in where.items()
+    ]
+    return calibrate(capture, pose="tpose", floor_y=0.0).user_height_m / rest_stature()
+
+
+def told_body(assume: AssumeScale, s: float, seed: int = 0) -> BodyScale | StatureEstimator:
+    """What the sampler is told of the user's size under `assume`."""
+    if assume == "true":
+        return BodyScale(s, "create")
+    if assume == "calibrated":
+        return BodyScale(calibrated_scale(s, seed), "calibration")
+    if assume == "estimated":
+        return StatureEstimator()
+    if assume == "none":
+        return BodyScale()
+    raise ValueError(f"unknown assume_scale {assume!r}; expected one of {ASSUME_SCALES}")
+
+
 def score(gt: GroundTruth, out: OfflineResult, scene: Scene, fps: float) -> FileResult:
     """Metrics of one clip's sampler output against its (lifted) ground truth."""
     if len(out.joints) != gt.num_frames:
@@ -158,15 +231,23 @@ def evaluate_clips(
     batch: int = 32,
     on_done: Callable[[int, FileResult], None] | None = None,
     clip_scenes: Sequence[Scene] | None = None,
+    body_scale: float = 1.0,
+    assume_scale: AssumeScale = "none",
 ) -> list[FileResult]:
     """Every clip through the batched streaming sampler (`model.eval_batch`); offline mode sets
     stride = window. The model's config should already carry `settings` (`eval_batch.apply`).
 
     clip_scenes: each clip's scene at offset 0 (`clip_scene(gt, scene, 0.0, seed)`), when the
     caller keeps them for several runs; they are then moved by `world_offset` like the motion.
+    body_scale, assume_scale: the ground truth on the ×S skeleton, and what the model is told
+    (module docstring); clip_scenes must then be the scaled clips' scenes.
     """
     if mode not in ("streaming", "offline"):
         raise ValueError(f"unknown mode {mode!r}; expected 'streaming' or 'offline'")
+    if assume_scale not in ASSUME_SCALES:
+        raise ValueError(f"unknown assume_scale {assume_scale!r}; expected one of {ASSUME_SCALES}")
+    if body_scale != 1.0:
+        clips = [scaled(gt, body_scale, ground_floor(gt, scene)) for gt in clips]
     if mode == "offline":
         settings = dataclasses.replace(settings, stride=model.cfg.window)
     if clip_scenes is None:
@@ -178,8 +259,13 @@ def evaluate_clips(
     moved = [lifted(gt, world_offset) for gt in clips]
     # The baseline ignores the scene: no crops for it (its results do not change).
     jobs = [
-        ClipJob(gt.tracker_pos, gt.tracker_quat, sc if isinstance(model, S2Fusion) else None)
-        for gt, sc in zip(moved, scenes, strict=True)
+        ClipJob(
+            gt.tracker_pos,
+            gt.tracker_quat,
+            sc if isinstance(model, S2Fusion) else None,
+            told_body(assume_scale, body_scale, seed + i),
+        )
+        for i, (gt, sc) in enumerate(zip(moved, scenes, strict=True))
     ]
     results: list[FileResult | None] = [None] * len(clips)
 
@@ -222,6 +308,8 @@ def evaluate(
     asf: str | Path | None = None,
     batch: int = 32,
     log: Log = _stderr,
+    body_scale: float = 1.0,
+    assume_scale: AssumeScale = "none",
 ) -> tuple[dict[str, object], list[FileResult]]:
     """Metrics `{"overall": {...}, "per_file": {name: {...}}, ...}` and per-file arrays."""
     if mode not in ("streaming", "offline"):
@@ -239,7 +327,7 @@ def evaluate(
 
     results = evaluate_clips(
         model, clips, mode=mode, settings=settings, scene=scene, world_offset=world_offset,
-        seed=seed, batch=batch, on_done=done,
+        seed=seed, batch=batch, on_done=done, body_scale=body_scale, assume_scale=assume_scale,
     )  # fmt: skip
     summary = summarize(results)
     report: dict[str, object] = {
@@ -250,6 +338,8 @@ def evaluate(
             "mode": mode,
             **used,
             "world_offset_m": world_offset,
+            "body_scale": body_scale,
+            "assume_scale": assume_scale,
             "seed": seed,
             "scene": scene.name if scene is not None else "synthetic (ground plane + furniture)",
             "frames": summary["frames"],

@@ -33,8 +33,10 @@ import torch
 from torch import Tensor
 
 from model.arm_ik import align_arms
+from model.body_scale import BodyScale, StatureEstimator, to_model_space, to_world_space
 from model.config import MOTION_DIM, S2FusionConfig
 from model.diffusion import Generators
+from model.foot_align import FootContact, Ground, Support, align_feet
 from model.rotations import matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
 from model.scene import Scene, crop_box_mask, crop_scene
 from model.signals import (
@@ -48,6 +50,7 @@ from model.skeleton import HEAD, NUM_JOINTS
 from model.skeleton_torch import forward_kinematics
 
 YAW_CACHE_BIN = np.deg2rad(15.0)  # with yaw removal the crop turns too: re-encode per 15°
+MODEL_BODY = BodyScale()  # the user is the model's size (S = 1)
 PREFILTER_MARGIN = np.float32(0.5)  # m of scene kept around the crop boxes (see `_crop`)
 
 
@@ -83,13 +86,15 @@ class WindowModel(Protocol):
 class PoseFrame:
     """One published frame, world frame. local_rot: (22, 3, 3) parent-relative, joint 0 global;
     root_translation: (3,) pelvis; joints: (22, 3); index: frame number since the stream began;
-    t_capture_ns: the capture time given with that frame's trackers, if any."""
+    t_capture_ns: the capture time given with that frame's trackers, if any; body_scale: the
+    size S of the skeleton it is drawn on."""
 
     index: int
     local_rot: np.ndarray
     root_translation: np.ndarray
     joints: np.ndarray
     t_capture_ns: int | None = None
+    body_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -123,7 +128,10 @@ class WindowRequest:
     head_world (n_new, 3), wrists_world (n_new, 2, 3) and wrists_quat (n_new, 2, 4), times: the
     frames the window publishes (their trackers); first_index: the index of the first of them;
     valid (1, N): False on cold-start padding; seed: this window's noise; owner: the sampler's
-    process-unique id (only that sampler may commit the result).
+    process-unique id (only that sampler may commit the result); body_scale: the user's size S
+    against the model's body (the features and crop are already divided by it; publishing draws
+    the ×S skeleton); ground: the floor and scene surfaces under the new frames' feet, feet: the
+    feet's contact after the frame before them (for `align_feet`; None: floor y = 0, no contact).
     """
 
     key: BatchKey
@@ -142,6 +150,9 @@ class WindowRequest:
     times: tuple[int | None, ...]
     first_index: int
     valid: Tensor
+    body_scale: float = 1.0
+    ground: Ground | None = None
+    feet: FootContact | None = None
 
     @property
     def n_new(self) -> int:
@@ -151,14 +162,16 @@ class WindowRequest:
 @dataclass(frozen=True)
 class WindowResult:
     """What a window publishes, world frame: local_rot (n, 22, 3, 3) joint 0 global, root (n, 3),
-    joints (n, 22, 3), rot6d (n, 132) (the sampler keeps it for inpainting), and the window's
-    whole motion (N, 132) in its own frame, for inspection."""
+    joints (n, 22, 3), rot6d (n, 132) (the sampler keeps it for inpainting), the window's
+    whole motion (N, 132) in its own frame, for inspection, and the feet's contact after its last
+    frame (None: the feet were not aligned; the sampler keeps it for the next window)."""
 
     local_rot: np.ndarray
     root: np.ndarray
     joints: np.ndarray
     rot6d: np.ndarray
     motion: Tensor
+    feet: FootContact | None = None
 
 
 class SceneFeatureCache:
@@ -211,7 +224,7 @@ class _SceneSubset:
 class _SceneCrop:
     key: tuple[int, ...]  # the origin's cache cell (and yaw bin)
     crop_key: tuple[int, int]  # (sampler id, crop number)
-    world_points: np.ndarray  # (P, 3) the crop, world frame
+    world_points: np.ndarray  # (P, 3) the crop, world frame at the model's body size
     encoded_points: Tensor  # (1, P, 3) the crop in the window frame it was encoded in
 
 
@@ -226,7 +239,10 @@ class StreamingSampler:
         inpaint: bool = True,
         guidance: bool = True,
         steps: int | None = None,
+        body: BodyScale | StatureEstimator = MODEL_BODY,
     ) -> None:
+        """body: the user's size against the model's body, fixed, or estimated online by the
+        given estimator (S = 1 until it freezes; `model.body_scale`)."""
         cfg = model.cfg
         if model.uses_scene and scene is None:
             raise ValueError("this model uses the scene (use_scene): give the sampler a Scene")
@@ -244,6 +260,15 @@ class StreamingSampler:
         # Window heights from the scene's floor (scene.floor_anchor); world y = 0 without one.
         anchored = scene is not None and model.uses_scene and cfg.scene.floor_anchor
         self._floor = float(scene.floor_height) if scene is not None and anchored else 0.0
+        # The floor the body stands on (S scales about it): the scene's, else y = 0 (calibrated
+        # tracking space).
+        self._ground = float(scene.floor_height) if scene is not None else 0.0
+        self.estimator: StatureEstimator | None = None
+        self.body = MODEL_BODY
+        if isinstance(body, StatureEstimator):
+            self.estimator, self.body = body, BodyScale(1.0, "estimating")
+        else:
+            self.body = body
         # Fixed-size windows, shifted by one row per frame: the model's input with no per-window
         # stacking. Before the window fills, the rows before the first frame repeat it (the
         # cold-start padding).
@@ -260,6 +285,8 @@ class StreamingSampler:
         self._crop: _SceneCrop | None = None
         self._subset: _SceneSubset | None = None
         self.last_run: WindowRun | None = None
+        self._feet: FootContact | None = None  # the feet's contact after the last published frame
+        self._support = Support.of(scene)  # the scene's surfaces above its floor, for the feet
 
     @property
     def pending(self) -> int:
@@ -293,6 +320,13 @@ class StreamingSampler:
             _shift_in(self._quat, quat[None])
         self._times.append(t_capture_ns)
         self.frames_in += 1
+        est = self.estimator
+        if est is not None and not est.frozen:
+            s = est.add(float(pos[0, 1]) - self._ground)
+            if s is not None:
+                if s != self.body.value:  # frames drawn for another size are not kept
+                    self._n_published = 0
+                self.body = BodyScale(s, "estimated" if est.frozen else "estimating")
 
     def push(
         self, positions: np.ndarray, quats: np.ndarray, t_capture_ns: int | None = None
@@ -324,10 +358,15 @@ class StreamingSampler:
         if n_new == 0:
             return None
         pos, quat = self._pos, self._quat
+        scale = self.body.value
+        model_pos = to_model_space(pos, scale, self._ground)
         with torch.no_grad():
             rot = quat_to_matrix(torch.from_numpy(quat))
             rot_n, pos_n, frame = normalize_window(
-                rot, torch.from_numpy(pos), remove_yaw=self.model.cfg.remove_yaw, floor=self._floor
+                rot,
+                torch.from_numpy(model_pos),
+                remove_yaw=self.model.cfg.remove_yaw,
+                floor=self._floor,
             )
             features = tracker_features(rot_n, pos_n, self.model.cfg.fps)[None].float()
         crop, points = self._scene_for(pos, frame)
@@ -349,6 +388,11 @@ class StreamingSampler:
             times=tuple(self._times)[-n_new:],
             first_index=self.frames_out,
             valid=self._valid(),
+            body_scale=scale,
+            ground=self._support.near(pos[self.window - n_new :, 0])
+            if self.model.cfg.align_feet
+            else None,
+            feet=self._feet,
         )
 
     def finish(self, request: WindowRequest, motion: Tensor) -> list[PoseFrame]:
@@ -372,6 +416,7 @@ class StreamingSampler:
         kept = torch.zeros(self.window, dtype=torch.bool) if mask is None else mask[0]
         self.last_run = WindowRun(result.motion, kept, request.frame)
         _shift_in(self._published, result.rot6d)
+        self._feet = result.feet
         self._n_published = min(self.window, self._n_published + n)
         out: list[PoseFrame] = []
         for i in range(n):
@@ -382,6 +427,7 @@ class StreamingSampler:
                     root_translation=result.root[i],
                     joints=result.joints[i],
                     t_capture_ns=request.times[i],
+                    body_scale=request.body_scale,
                 )
             )
             self.frames_out += 1
@@ -418,13 +464,19 @@ class StreamingSampler:
         if self.scene is None:
             return None, None
         cfg = self.model.cfg.scene
-        origin = frame.origin.numpy()
+        scale = self.body.value
+        origin = frame.origin.numpy()  # in the model's body size
         key = tuple(np.floor(origin[[0, 2]] / cfg.cache_region).astype(int).tolist())
         if frame.yaw is not None:
             key += (int(np.floor(float(frame.yaw) / YAW_CACHE_BIN)),)
+        if scale != 1.0:
+            key += (round(scale * 1e4),)
         crop = self._crop
         if crop is None or crop.key != key:
-            world = self._crop_points(pos[:, 0], origin) + origin
+            # Cropped in the world around the real heads, then sized like the trackers.
+            origin_w = to_world_space(origin, scale, self._ground)
+            world_w = self._crop_points(pos[:, 0], origin_w) + origin_w
+            world = to_model_space(world_w, scale, self._ground)
             encoded = _points_to_window(torch.from_numpy(world), frame)[None].float()
             self.scene_encodes += 1
             crop = self._crop = _SceneCrop(key, (self._id, self.scene_encodes), world, encoded)
@@ -534,13 +586,14 @@ def _scene_features(
 
 
 def publish_window(model: WindowModel, request: WindowRequest, motion: Tensor) -> WindowResult:
-    """Window-frame motion (N, 132) → the frames the window publishes, world frame, root placed
-    by the tracked head; the hands aligned to their trackers (`align_hands`). Stateless."""
+    """Window-frame motion (N, 132) → the frames the window publishes, world frame, on the ×S
+    skeleton (`body_scale`), root placed by the tracked head; the feet on the ground
+    (`align_feet`), then the hands aligned to their trackers (`align_hands`). Stateless."""
     window = model.cfg.window
     if tuple(motion.shape) != (window, MOTION_DIM):
         raise ValueError(f"motion must be ({window}, {MOTION_DIM}), got {tuple(motion.shape)}")
     n = request.n_new
-    offsets = model.offsets.detach().cpu().float()
+    offsets = model.offsets.detach().cpu().float() * request.body_scale
     with torch.inference_mode():
         local = rot6d_to_matrix(motion[window - n :].reshape(-1, NUM_JOINTS, 6))
         root_world = denormalize_rotations(local[:, 0], request.frame)
@@ -549,14 +602,21 @@ def publish_window(model: WindowModel, request: WindowRequest, motion: Tensor) -
         root = torch.from_numpy(request.head_world).float() - joints[:, HEAD]
         joints = joints + root[:, None]
     local_np, root_np, joints_np = local.numpy(), root.numpy(), joints.numpy()
+    g_np, feet = g_rot.numpy(), None
+    if model.cfg.align_feet:  # before the hands: lifting the root moves the shoulders too
+        ground = Ground(0.0) if request.ground is None else request.ground
+        aligned = align_feet(
+            local_np, g_np, joints_np, root_np, ground, request.feet, fps=model.cfg.fps
+        )
+        local_np, g_np, joints_np = aligned.local, aligned.global_rot, aligned.joints
+        root_np, feet = aligned.root, aligned.contact
     if model.cfg.align_hands:
         wrist_rot = quat_to_matrix(torch.from_numpy(request.wrists_quat)).numpy()
-        local_np, joints_np = align_arms(
-            local_np, g_rot.numpy(), joints_np, request.wrists_world, wrist_rot
-        )
+        local_np, joints_np = align_arms(local_np, g_np, joints_np, request.wrists_world, wrist_rot)
         local_np, joints_np = local_np.astype(np.float32), joints_np.astype(np.float32)
     rot6d = np.concatenate([local_np[..., :, 0], local_np[..., :, 1]], axis=-1)  # 6D: c1, c2
-    return WindowResult(local_np, root_np, joints_np, rot6d.reshape(n, MOTION_DIM), motion)
+    result = rot6d.reshape(n, MOTION_DIM)
+    return WindowResult(local_np, root_np, joints_np, result, motion, feet)
 
 
 def _shift_in(ring: np.ndarray, rows: np.ndarray) -> None:

@@ -11,11 +11,13 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
-import trimesh
-from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:  # imported where used: cropping (training) needs neither
+    import trimesh
+    from scipy.spatial import cKDTree
 
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply", ".stl", ".off")
 POINT_SUFFIXES = (".npz",)
@@ -58,6 +60,8 @@ class Scene:
 
     @property
     def tree(self) -> cKDTree:
+        from scipy.spatial import cKDTree
+
         if self._tree is None:
             self._tree = cKDTree(self.points)
         return self._tree
@@ -74,6 +78,8 @@ class Scene:
         (robust to unwelded vertices, as in the habitat room); cost O(M x faces). Larger meshes:
         trimesh's (an rtree for the closest point, ray tests for the sign: needs a closed mesh).
         """
+        import trimesh
+
         if self.mesh is None:
             return None
         q = np.asarray(query, dtype=np.float64).reshape(-1, 3)
@@ -99,6 +105,8 @@ class Scene:
 
 
 def _signed_distance_chunk(tri: np.ndarray, q: np.ndarray) -> np.ndarray:
+    import trimesh
+
     m, f = len(q), len(tri)
     pairs_tri = np.broadcast_to(tri[None], (m, f, 3, 3)).reshape(-1, 3, 3)
     pairs_q = np.repeat(q, f, axis=0)
@@ -159,6 +167,8 @@ def load_scene(
     up_axis: the file's up axis; unit_scale: metres per file unit; n_points: surface samples for
     meshes (point clouds keep their points); floor_height: override the detected floor (world y).
     """
+    import trimesh
+
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such scene file")
@@ -215,6 +225,8 @@ def _read_npz_points(path: Path) -> np.ndarray:
 
 def _read_geometry(path: Path) -> trimesh.Trimesh | trimesh.PointCloud:
     """One Trimesh (scene graphs flattened with their transforms) or a PointCloud."""
+    import trimesh
+
     try:
         loaded = trimesh.load(path, force=None, process=False)
     except Exception as exc:  # trimesh raises many types for malformed files
@@ -239,6 +251,8 @@ def _read_geometry(path: Path) -> trimesh.Trimesh | trimesh.PointCloud:
 def _sample_surface(
     mesh: trimesh.Trimesh, n_points: int, seed: int, path: Path
 ) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
     if not mesh.area > 0:
         raise ValueError(f"{path}: the mesh has zero surface area")
     points, face_idx = trimesh.sample.sample_surface(mesh, n_points, seed=seed)

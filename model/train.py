@@ -7,16 +7,22 @@ plus the finished parts, so `resume` continues a part exactly or trains a finish
 `history.jsonl` (one JSON object per logged train/val point: part, step, split, loss, the part's
 loss terms, unix time — the model card's curves). Each step draws its batch and its torch
 randomness from (seed, part, step), so a resumed run continues the same sequence.
+
+Fine-tuning: `init_from` copies trained parts (or a whole baseline) into a fresh run; a copied
+part keeps its step count S, and a call that names it takes `steps` more (S + steps in all),
+with a fresh optimizer and the warm-up and cool-down counted from its first step ("all" keeps
+copied parts as they are).
 """
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import sys
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,8 +31,10 @@ from typing import Literal, NamedTuple
 import numpy as np
 import torch
 
+from model.augment import Augmentation
 from model.baseline import Baseline
 from model.batch import Batch
+from model.batch_pool import nbytes, prefetched
 from model.checkpoint import load_checkpoint, save_checkpoint
 from model.config import S2FusionConfig
 from model.dataset import WindowDataset
@@ -51,6 +59,7 @@ class TrainResult:
     steps: dict[str, int] = field(default_factory=dict)  # part → steps trained in total
     last_loss: dict[str, float] = field(default_factory=dict)
     last_val: dict[str, float] = field(default_factory=dict)
+    stopped: list[str] = field(default_factory=list)  # parts the time budget (stop_at) cut short
 
 
 @dataclass(frozen=True)
@@ -64,15 +73,25 @@ class LoopSettings:
     warmup: int = 100
     snapshot_every: int = 0  # >0: also keep the weights every this many steps in out/snapshots
     data_threads: int = 0  # >0: build the next batches in background threads (GPU training)
+    data_workers: int = 0  # >0: build them in this many forked processes instead (GPU training)
+    bf16: bool = False  # the training step's forward and loss under bfloat16 autocast
+    # time.monotonic() by which a call must have stopped: a part that would step past it
+    # checkpoints and stops (resume continues it); later parts are not started.
+    stop_at: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.data_threads > 0 and self.data_workers > 0:
+            raise ValueError("give data_threads or data_workers, not both")
 
 
 class Draw(NamedTuple):
     """How a part's batches are drawn: with scene crops, with the vertical world offset, with
-    this fraction of cold-start windows (training batches only)."""
+    this fraction of cold-start windows and these augmentations (both training batches only)."""
 
     scene: bool
     offset: bool
     cold_start: float = 0.0
+    augmentation: Augmentation | None = None
 
 
 def parts_of(part: PartArg) -> tuple[Part, ...]:
@@ -106,7 +125,10 @@ def train(
     checkpoint and state in `out` (its config wins over `config`); without it an existing
     checkpoint in `out` is an error rather than silently overwritten. init_from: a fresh S²Fusion
     starts with `init_parts` (and the feature statistics) copied from this checkpoint and counted
-    as trained — an ablation that changes only the denoiser reuses the full model's PAE and prior.
+    as trained — an ablation that changes only the denoiser reuses the full model's PAE and prior;
+    a fresh baseline starts as a copy of a baseline checkpoint. A copied part that this call
+    names is fine-tuned: `steps` more than the source gave it, with a fresh optimizer ("all"
+    keeps copied parts as they are).
     denoiser_from: a baseline checkpoint whose transformer a denoiser that has not yet trained
     starts from (`model.warm_start`).
     """
@@ -127,19 +149,33 @@ def train(
     result = TrainResult()
     history = out / "history.jsonl"
     for p in parts:
+        if loop.stop_at is not None and time.monotonic() >= loop.stop_at:
+            log(f"[{p}] time budget spent: not started")
+            result.stopped.append(p)
+            break
         kind = _kind(p)
         model, state = _open(kind, out, config, data, seed, log)
-        if init_from is not None and kind == "s2fusion" and not state["done"]:
-            _init_parts(model, state, Path(init_from), init_parts, log)
+        if init_from is not None and not state["done"]:
+            _init_from(model, state, Path(init_from), init_parts, part, log)
         if denoiser_from is not None and p == "denoiser" and _fresh(state, p):
             _warm_start(model, state, Path(denoiser_from), log)
         if p == "denoiser" and "pae" not in state["done"] and model.cfg.use_pae:
             log("[denoiser] warning: the PAE is untrained; train 'pae' first (or 'all')")
-        total = steps if steps is not None else _config_steps(model.cfg, p)
+        if part == "all" and _base(state, p):
+            # "all" keeps copied parts as they are (an ablation reuses them); naming one
+            # fine-tunes it.
+            log(f"[{p}] copied by init_from: kept as is under 'all' (name it to fine-tune it)")
+            _save(model, state, data, out)
+            result.steps[p] = int(state["steps"][p])
+            result.checkpoints[kind] = out / f"{kind}.pt"
+            continue
+        total = _base(state, p) + (steps if steps is not None else _config_steps(model.cfg, p))
         _train_part(
             p, model, state, data, out, history, total, batch_size, seed, dev, loop, log, result
         )
         result.checkpoints[kind] = out / f"{kind}.pt"
+        if result.stopped:
+            break
     return result
 
 
@@ -149,6 +185,11 @@ def _kind(part: Part) -> str:
 
 def _config_steps(cfg: S2FusionConfig, part: Part) -> int:
     return int(getattr(cfg.train, f"steps_{part}"))
+
+
+def _base(state: dict, part: Part) -> int:
+    """The steps a part copied by init_from already had (0 for a part trained here)."""
+    return int(state.get("init_from", {}).get("steps", {}).get(part, 0))
 
 
 def _open(
@@ -167,11 +208,13 @@ def _open(
             log(f"[{kind}] resuming with the checkpoint's config {model.cfg.name!r}")
         state = torch.load(state_path, weights_only=True) if state_path.is_file() else None
         if state is None:  # a shipped or copied checkpoint without state: parts recorded in meta
-            done = list(meta.get("meta", {}).get("done", []))
+            recorded = meta.get("meta", {})
             state = {
-                "done": done,
-                "steps": dict(meta.get("meta", {}).get("steps", {})),
+                "done": list(recorded.get("done", [])),
+                "steps": dict(recorded.get("steps", {})),
                 "optim": {},
+                # A fine-tuning run's base steps: its steps stay counted from them.
+                **{k: recorded[k] for k in ("init_from", "denoiser_from") if k in recorded},
             }
         log(f"[{kind}] resumed from {ckpt} (done: {state['done'] or 'nothing'})")
         return model, state
@@ -231,49 +274,78 @@ def _train_part(
         log(f"[{part}] resuming at step {start}/{total}")
     scene = part == "denoiser" and cfg.use_scene
     # The denoiser always sees the vertical world offset, with or without a scene (ablation).
-    draw = Draw(scene=scene, offset=part == "denoiser", cold_start=cfg.train.cold_start)
+    aug = Augmentation.from_train(cfg.train)
+    draw = Draw(
+        scene=scene,
+        offset=part == "denoiser",
+        cold_start=cfg.train.cold_start,
+        augmentation=aug if aug.active else None,
+    )
     pid = PARTS.index(part)
     val = _val_batches(data, bs, seed, pid, draw, loop.val_batches, log, part)
     warm = max(1, loop.warmup)  # independent of total, so a resumed run keeps the same schedule
+    base = _base(state, part)
+    if base and start == base:
+        log(f"[{part}] fine-tuning from the copied {base} steps: {total - base} more")
     t0, last = time.monotonic(), start
     step = start
-    batches = _batches(data, bs, seed, pid, draw, range(start + 1, total + 1), loop.data_threads)
-    for step, batch in zip(range(start + 1, total + 1), batches, strict=True):
-        torch.manual_seed(seed * 10_000_019 + pid * 1_000_003 + step)
-        model.train()
-        for g in opt.param_groups:
-            g["lr"] = cfg.train.lr * lr_factor(step, total, warm, cfg.train.cooldown)
-        loss, logs = _loss(model, part, batch.to(dev))
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, cfg.train.grad_clip)
-        opt.step()
-        result.last_loss[part] = float(loss.detach())
-        if step % loop.log_every == 0 or step == total:
-            rate = (step - last) / max(time.monotonic() - t0, 1e-9)
-            terms = " ".join(f"{k} {v:.4g}" for k, v in logs.items())
-            eta = (total - step) / max(rate, 1e-9)
-            log(
-                f"[{part}] step {step}/{total} loss {result.last_loss[part]:.4g} ({terms}) "
-                f"{rate:.2f} steps/s ETA {_hms(eta)}"
-            )
-            _append(history, part, step, "train", result.last_loss[part], logs)
-        if val and (step % loop.val_every == 0 or step == total):
-            v = _validate(model, part, val, dev, seed)
-            result.last_val[part] = v
-            log(f"[{part}] step {step}/{total} val loss {v:.4g}")
-            _append(history, part, step, "val", v, {})
-        if step % loop.ckpt_every == 0 and step < total:
-            state["steps"][part] = step
-            state["optim"][part] = opt.state_dict()
-            _save(model, state, data, out)
-        if loop.snapshot_every > 0 and step % loop.snapshot_every == 0:
-            _snapshot(model, state, data, out, part, step)
-    state["done"] = sorted({*state["done"], part}, key=PARTS.index)
+    longest = 0.0  # the slowest step so far (with its validation and checkpoint), for stop_at
+    todo = range(start + 1, total + 1)
+    size = nbytes(val[0]) if val else None  # how much shared memory prefetching needs
+    with contextlib.closing(_batches(data, bs, seed, pid, draw, todo, loop, size)) as batches:
+        for step in todo:
+            if loop.stop_at is not None and time.monotonic() + longest > loop.stop_at:
+                step -= 1  # not taken
+                break
+            began = time.monotonic()
+            batch = next(batches)
+            torch.manual_seed(seed * 10_000_019 + pid * 1_000_003 + step)
+            model.train()
+            for g in opt.param_groups:
+                g["lr"] = cfg.train.lr * lr_factor(
+                    step - base, total - base, warm, cfg.train.cooldown
+                )
+            with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=loop.bf16):
+                loss, logs = _loss(model, part, batch.to(dev))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, cfg.train.grad_clip)
+            opt.step()
+            result.last_loss[part] = float(loss.detach())
+            if step % loop.log_every == 0 or step == total:
+                rate = (step - last) / max(time.monotonic() - t0, 1e-9)
+                terms = " ".join(f"{k} {v:.4g}" for k, v in logs.items())
+                eta = (total - step) / max(rate, 1e-9)
+                log(
+                    f"[{part}] step {step}/{total} loss {result.last_loss[part]:.4g} ({terms}) "
+                    f"{rate:.2f} steps/s ETA {_hms(eta)}"
+                )
+                _append(history, part, step, "train", result.last_loss[part], logs)
+            if val and (step % loop.val_every == 0 or step == total):
+                v = _validate(model, part, val, dev, seed)
+                result.last_val[part] = v
+                log(f"[{part}] step {step}/{total} val loss {v:.4g}")
+                _append(history, part, step, "val", v, {})
+            if step % loop.ckpt_every == 0 and step < total:
+                state["steps"][part] = step
+                state["optim"][part] = opt.state_dict()
+                _save(model, state, data, out)
+            if loop.snapshot_every > 0 and step % loop.snapshot_every == 0:
+                _snapshot(model, state, data, out, part, step)
+            longest = max(longest, time.monotonic() - began)
     state["steps"][part] = step
     state["optim"][part] = opt.state_dict()
-    _save(model, state, data, out)
     result.steps[part] = step
+    if step < total:
+        _save(model, state, data, out)
+        result.stopped.append(part)
+        log(
+            f"[{part}] time budget reached at step {step}/{total}: checkpoint written; "
+            "resume continues it"
+        )
+        return
+    state["done"] = sorted({*state["done"], part}, key=PARTS.index)
+    _save(model, state, data, out)
     log(f"[{part}] done: {step} steps; checkpoint {out / (model.kind + '.pt')}")
 
 
@@ -294,17 +366,31 @@ def _batches(
     pid: int,
     draw: Draw,
     steps: range,
-    threads: int,
-) -> Iterator[Batch]:
+    loop: LoopSettings,
+    batch_bytes: int | None = None,
+) -> Generator[Batch, None, None]:
     """The training batch of each step, from its own (seed, part, step) generator, so the
-    sequence is the same inline or prefetched by `threads` background threads."""
+    sequence is the same inline or prefetched by background threads or worker processes."""
 
     def make(step: int) -> Batch:
         rng = np.random.default_rng((seed, pid, step))
         return data.sample(
-            "train", bs, rng, scene=draw.scene, offset=draw.offset, cold_start=draw.cold_start
+            "train",
+            bs,
+            rng,
+            scene=draw.scene,
+            offset=draw.offset,
+            cold_start=draw.cold_start,
+            augmentation=draw.augmentation,
         )
 
+    threads = loop.data_threads
+    if loop.data_workers > 0:
+        aug = draw.augmentation
+        if aug is not None and aug.speed != (1.0, 1.0):
+            data._quats()  # converted once here, so the forked workers share it
+        yield from prefetched(make, steps, loop.data_workers, batch_bytes=batch_bytes)
+        return
     if threads <= 0:
         yield from (make(s) for s in steps)
         return
@@ -350,27 +436,75 @@ def _validate(
     return total / len(batches)
 
 
-def _init_parts(model: Model, state: dict, source: Path, parts: Sequence[Part], log: Log) -> None:
-    """Copy `parts`' weights and the feature statistics from the checkpoint `source`."""
-    if not isinstance(model, S2Fusion):
-        raise ValueError("init_from applies to the S²Fusion model only")
+def _init_from(
+    model: Model, state: dict, source: Path, parts: Sequence[Part], arg: PartArg, log: Log
+) -> None:
+    """Start a fresh run from `source`: S²Fusion parts, or a whole baseline. A run of "all"
+    leaves the model of the other kind fresh; naming a part of the wrong kind is an error."""
     src, meta = load_checkpoint(source)
-    if not isinstance(src, S2Fusion):
-        raise ValueError(f"{source}: not an S²Fusion checkpoint (kind {meta.get('kind')!r})")
+    if isinstance(model, S2Fusion) and isinstance(src, S2Fusion):
+        _init_parts(model, src, meta, state, source, parts, log)
+    elif isinstance(model, Baseline) and isinstance(src, Baseline):
+        _copy_fitting(model, src, source, "baseline")
+        _record_init(state, meta, source, ["baseline"])
+        log(f"[baseline] weights and feature statistics copied from {source}")
+    elif arg != "all":
+        want = "an S²Fusion" if isinstance(model, S2Fusion) else "a baseline"
+        raise ValueError(f"{source}: not {want} checkpoint (kind {meta.get('kind')!r})")
+
+
+def _init_parts(
+    model: S2Fusion,
+    src: S2Fusion,
+    meta: dict,
+    state: dict,
+    source: Path,
+    parts: Sequence[Part],
+    log: Log,
+) -> None:
+    """Copy `parts`' weights and the feature statistics from the S²Fusion `src`; the denoiser
+    brings its scene encoder and motion statistics, which it was trained with."""
     for part in parts:
-        mine, theirs = getattr(model, part).state_dict(), getattr(src, part).state_dict()
-        bad = [k for k in mine if k not in theirs or theirs[k].shape != mine[k].shape]
-        if bad:
+        _copy_fitting(getattr(model, part), getattr(src, part), source, part)
+    if "denoiser" in parts:
+        if (model.scene_encoder is None) != (src.scene_encoder is None):
+            raise ValueError(f"{source}: part 'denoiser' was trained with use_scene different")
+        if model.scene_encoder is not None and src.scene_encoder is not None:
+            _copy_fitting(model.scene_encoder, src.scene_encoder, source, "scene encoder")
+        if (model.motion_mean is None) != (src.motion_mean is None):
             raise ValueError(
-                f"{source}: part {part!r} does not fit this config (e.g. {bad[0]!r}); "
-                "it must have been trained with the same sizes and conditioning"
+                f"{source}: part 'denoiser' was trained with diffusion.standardize different"
             )
-        getattr(model, part).load_state_dict(theirs)
-        state["done"].append(part)
-        state["steps"][part] = int(meta.get("meta", {}).get("steps", {}).get(part, 0))
+        if src.motion_mean is not None and src.motion_std is not None:
+            model.set_motion_stats(src.motion_mean.clone(), src.motion_std.clone())
     model.set_feature_stats(src.feat_mean.clone(), src.feat_std.clone())
-    state["init_from"] = {"file": str(source), "sha256": meta.get("sha256"), "parts": list(parts)}
+    _record_init(state, meta, source, list(parts))
     log(f"[s2fusion] {', '.join(parts)} and feature statistics copied from {source}")
+
+
+def _copy_fitting(mine: torch.nn.Module, theirs: torch.nn.Module, source: Path, what: str) -> None:
+    """Load `theirs`' weights into `mine`, or a clear error when the sizes differ."""
+    a, b = mine.state_dict(), theirs.state_dict()
+    bad = [k for k in a if k not in b or b[k].shape != a[k].shape] + [k for k in b if k not in a]
+    if bad:
+        raise ValueError(
+            f"{source}: part {what!r} does not fit this config (e.g. {bad[0]!r}); "
+            "it must have been trained with the same sizes and conditioning"
+        )
+    mine.load_state_dict(b)
+
+
+def _record_init(state: dict, meta: dict, source: Path, parts: list[str]) -> None:
+    """Copied parts count as trained, with the source's steps (the base of their fine-tuning)."""
+    steps = {p: int(meta.get("meta", {}).get("steps", {}).get(p, 0)) for p in parts}
+    state["done"] = sorted({*state["done"], *parts}, key=PARTS.index)
+    state["steps"].update(steps)
+    state["init_from"] = {
+        "file": str(source),
+        "sha256": meta.get("sha256"),
+        "parts": parts,
+        "steps": steps,
+    }
 
 
 def _fresh(state: dict, part: Part) -> bool:

@@ -9,8 +9,9 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
-from drivers.calibration import Calibration
+from drivers.calibration import Calibration, rest_stature
 from drivers.registry import open_source, schemes
+from model.body_scale import BodyScale
 from model.sampler import StreamingSampler
 from service import sources as _sources  # noqa: F401  (registers replay+hid:)
 from service.backend import make_backend
@@ -175,6 +176,8 @@ class SessionManager:
             seed=self.settings.seed if req.sampler.seed is None else req.sampler.seed,
             latency_budget_ms=opts.latency_budget_ms,
             calibration=cal,
+            body=_create_body(req),
+            estimate_body=st.body_estimate,
             name=req.name,
             hold_ms=self.settings.hold_ms,
             lost_ms=self.settings.lost_ms,
@@ -282,3 +285,12 @@ class SourceError(ValueError):
     @property
     def accepted(self) -> list[str]:
         return [f"{name}:" for name in schemes()]
+
+
+def _create_body(req: SessionCreate) -> BodyScale | None:
+    """The size a create request gives (a height is over the model's body stature)."""
+    b = req.body
+    if b is None:
+        return None
+    value = b.scale if b.scale is not None else float(b.height_m or 0.0) / rest_stature()
+    return BodyScale(value, "create")

@@ -28,6 +28,23 @@ class SamplerOptions(BaseModel):
     )
 
 
+class BodyOptions(BaseModel):
+    """The user's size, as a height or as a scale of the model's body: give exactly one."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    height_m: float | None = Field(default=None, gt=1.0, lt=2.5, description="stature (m)")
+    scale: float | None = Field(
+        default=None, ge=0.6, le=1.5, description="stature / the model's body stature"
+    )
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> BodyOptions:
+        if (self.height_m is None) == (self.scale is None):
+            raise ValueError("give exactly one of height_m and scale")
+        return self
+
+
 OutputKind = Literal["vmc", "vrchat"]
 TrackerPoint = Literal[
     "hip", "chest", "left_foot", "right_foot", "left_knee", "right_knee", "left_elbow",
@@ -87,6 +104,9 @@ class SessionCreate(BaseModel):
     checkpoint: str | None = None
     sampler: SamplerOptions = Field(default_factory=lambda: SamplerOptions())
     calibration: dict[str, Any] | None = None
+    body: BodyOptions | None = Field(
+        default=None, description="the user's size (default: the calibration's, else estimated)"
+    )
     record: bool = False
     name: str = Field(default="", max_length=200)
     outputs: list[OutputSpec] = Field(default_factory=list, max_length=16)

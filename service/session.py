@@ -24,13 +24,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from drivers.assembler import AssembledFrame, AssemblerConfig, FrameAssembler, Tick
 from drivers.base import TrackerSample, TrackerSource
-from drivers.calibration import Calibration, calibrate
+from drivers.calibration import Calibration, calibrate, rest_stature
 from drivers.clock import ClockOffsetEstimator
 from drivers.ingest import IngestSource, ingest_status
 from drivers.pump import pump
 from drivers.ring import RingBuffer
+from model.body_scale import BodyScale, StatureEstimator
 from model.sampler import StreamingSampler as SessionSampler
 from model.scene import Scene
 from replay import schemas as sc
@@ -61,6 +64,8 @@ class SessionConfig:
     seed: int = 0
     latency_budget_ms: float | None = None  # None: the worker's (the latency_budget_ms setting)
     calibration: Calibration | None = None
+    body: BodyScale | None = None  # the create request's; None: the calibration's, or estimated
+    estimate_body: bool = True
     name: str = ""
     hold_ms: int = 100
     lost_ms: int = 500
@@ -141,6 +146,7 @@ class Session:
         queue = max(config.hub_queue, min(worker.max_backlog, cfg.window - 1) + stride)
         self.hub = Hub(queue=queue, resume_frames=config.resume_frames)
         self.calibration = config.calibration
+        self._estimated: BodyScale | None = None  # kept across stream restarts once frozen
         self.recent: deque[TrackerSample] = deque()
         self.app_clock = ClockOffsetEstimator() if isinstance(source, IngestSource) else None
         self.recording: RecordingInfo | None = None
@@ -155,6 +161,7 @@ class Session:
             base_flags=int(FrameFlag.UNTRAINED) if config.model.untrained else 0,
             budget_ms=config.latency_budget_ms,
         )
+        self._announced = self.job.sampler.body  # the size the hello / body events tell
         self.frames_assembled = 0
         self.frames_invalid = 0
         self.outputs: list[OscOutput] = []
@@ -170,7 +177,36 @@ class Session:
             stride=c.stride,
             guidance=c.guidance,
             steps=c.steps,
+            body=self._body_source(),
         )
+
+    def _body_source(self) -> BodyScale | StatureEstimator:
+        """The user's size, in order: the create body, the calibration's height, the online
+        estimate (once frozen, kept when the stream restarts), else the model's body."""
+        if self.config.body is not None:
+            return self.config.body
+        cal = self.calibration
+        if cal is not None and cal.pose != "identity":  # identity: a mocap recording's, no size
+            return BodyScale(cal.user_height_m / rest_stature(), "calibration")
+        if self._estimated is not None:
+            return self._estimated
+        if self.config.estimate_body:
+            return StatureEstimator(self.config.model.fps)
+        return BodyScale()
+
+    @property
+    def body(self) -> BodyScale:
+        """The size the model now draws the body at."""
+        return self.job.sampler.body
+
+    @property
+    def announced_body(self) -> BodyScale:
+        """The size of the frames published last (what a new subscriber's hello says)."""
+        return self._announced
+
+    def rest_positions_at(self, scale: float) -> np.ndarray:
+        """(22, 3) rest joints of the model's body × `scale`."""
+        return self.config.model.rest_positions() * scale
 
     # --- lifecycle ------------------------------------------------------------------------------
 
@@ -286,6 +322,7 @@ class Session:
             loop.call_soon_threadsafe(self._deliver, frames)
 
     def _deliver(self, frames: list[PublishedFrame]) -> None:
+        self._announce_body(frames)
         if self.on_published is not None:
             self.on_published(self.id, frames)
         for f in frames:
@@ -295,6 +332,21 @@ class Session:
                 rec.write_pose(_pose_record(f))
         for out in self.outputs:
             out.send(frames)
+
+    def _announce_body(self, frames: list[PublishedFrame]) -> None:
+        """Tell subscribers when the skeleton's size changes (the online estimate froze, a
+        calibration arrived), from the first frame drawn at the new size."""
+        body = self.body
+        if body.source == "estimated":
+            self._estimated = body
+        if not frames or frames[0].body_scale == self._announced.value:
+            return
+        scale = frames[0].body_scale
+        source = body.source if body.value == scale else self._announced.source
+        self._announced = BodyScale(scale, source)
+        rest = np.round(self.rest_positions_at(scale), 6).tolist()
+        event = {"type": "body", "from_seq": frames[0].seq, **self._announced.to_json()}
+        self.hub.broadcast({**event, "rest_positions": rest})
 
     def _error_threadsafe(self, reason: str) -> None:
         loop = self._loop
@@ -435,6 +487,7 @@ class Session:
             "subscriber_stats": self.hub.describe_subscribers(),
             "finished_subscribers": list(self.hub.finished),
             "calibration": self.calibration.to_json() if self.calibration else None,
+            "body": self.body.to_json(),
             "recording": self.recording.describe() if self.recording else None,
             "outputs": [out.describe() for out in self.outputs],
         }

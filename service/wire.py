@@ -99,6 +99,7 @@ class PublishedFrame:
     t_model_end_ns: int
     t_capture_app_ns: int | None = None
     stride: int = 1  # frames published by the window that produced this one
+    body_scale: float = 1.0  # the size S of the skeleton the frame is drawn on
     _cache: dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -214,6 +215,7 @@ def hello(
     session_id: str,
     options: StreamOptions,
     rest_positions: np.ndarray,
+    body: dict[str, Any],
     fps: float,
     untrained: bool,
     model: dict[str, Any],
@@ -230,6 +232,7 @@ def hello(
             "parents": list(PARENTS),
             "rest_positions": np.round(rest_positions, 6).tolist(),
         },
+        "body": body,
         "fps": fps,
         "rotation": options.rotation,
         "rotation_convention": "local (parent-relative), joint 0 global; quat (x, y, z, w)",

@@ -471,6 +471,7 @@ class ModelWorker:
             t_model_end_ns=t1,
             t_capture_app_ns=meta.t_capture_app_ns,
             stride=n,
+            body_scale=pose.body_scale,
         )
 
     def _fail(self, job: ModelJob, exc: Exception, *, log_exc: bool = False) -> None:

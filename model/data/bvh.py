@@ -8,8 +8,9 @@ Conventions handled here:
   the OFFSETs as written, so for such joints they may not be the real link (Bandai's `Hips` OFFSET
   is a placement); the global positions always use the channel values.
 - End Sites are parsed and counted but are not joints.
-- BVH is Y-up right-handed, so only the length unit is converted. The unit is `units=` when given,
-  otherwise guessed from the skeleton's span (see `guess_units`).
+- BVH is Y-up right-handed by convention, so only the length unit is converted here. The unit is
+  `units=` when given, otherwise guessed from the skeleton's span (see `guess_units`). Z-up files
+  (Blender's exporter, 3ds Max) are detected and turned by `model.data.readers.read_mocap`.
 
 Speed: the motion numbers are parsed by numpy in one call; FK loops over joints only, each step
 vectorised over all frames.
@@ -338,7 +339,7 @@ def clip_name(path: Path) -> str:
 
 
 def read_bvh(path: str | Path, *, units: str | None = None) -> MocapClip:
-    """Read a `.bvh` or `.bvh.gz` file into world-space globals in metres (+Y up)."""
+    """Read a `.bvh` or `.bvh.gz` file into world-space globals in metres, in the file's axes."""
     path = Path(path)
     if units is not None and units not in LENGTH_UNITS:
         raise ValueError(f"unknown units {units!r}; expected one of {sorted(LENGTH_UNITS)}")

@@ -2,7 +2,7 @@
 
 1. Proxy: for every SMPL joint, the matched source joint's world position and frame (`naming`);
    unmatched optional joints are interpolated between matched neighbours (lerp / slerp at the SMPL
-   rest-length fraction).
+   rest-length fraction); a foot of a source that ends at the ankle takes the ankle's.
 2. Per joint, one constant offset C_j per clip: the rotation that best maps the SMPL rest
    directions of the joint (its bone, and a second anatomical direction that fixes the twist) onto
    the same directions seen in the source joint's own frame, over all frames (weighted Kabsch).
@@ -15,7 +15,8 @@
    their child bones, the spine child weighted most (see `MULTI_CHILD`). Leaves (head, wrists,
    feet) take R_src·C_j with C_j chosen so that their local rotation is the identity on average
    (a forearm's twist makes bone directions a poor guide for a hand): tracker orientations equal
-   the source's head/hand orientations up to one constant per clip.
+   the source's head/hand orientations up to one constant per clip. An ankle whose foot is
+   extended from it (no toe joint) is treated as a leaf too: it has no bone of its own to follow.
 4. Root translation = source pelvis position (optionally scaled to the SMPL body's height); local
    rotations from `global_to_local`.
 The source is first resampled to `target_fps` (world positions lerped, rotations slerped), so the
@@ -49,9 +50,10 @@ Direction = Callable[[Positions], np.ndarray]  # (..., 22, 3) -> (..., 3)
 # Joints with several children: (main child, left child, right child). The Wahba fit uses the main
 # bone (weight 2), the line from the right to the left child (1: it fixes the yaw) and the side
 # bones themselves (0.5 each). Where the two side children coincide in the source (CMU's clavicles
-# both start at the thorax's end) the line between the next joints out (the shoulders) stands in.
+# both start at the thorax's end, SlimeVR's too) the line between the next joints out (shoulders;
+# knees for hips) stands in.
 MULTI_CHILD = {0: (3, 1, 2), 9: (12, 13, 14)}
-_NEXT_OUT = {13: 16, 14: 17}
+_NEXT_OUT = {1: 4, 2: 5, 13: 16, 14: 17}
 _MIN_SIDE_LINE_M = 0.02
 LEAVES = (10, 11, 15, 20, 21)
 _EPS = 1e-9
@@ -131,13 +133,14 @@ def retarget(
     # An SMPL-22 source (AMASS) already has SMPL joint frames: its offsets are the identity, and
     # estimating them from the clip would only add twist noise to ground-truth rotations.
     smpl_frames = list(clip.joint_names) == list(JOINT_NAMES)
+    leaves = set(LEAVES) | set(jmap.extended.values())
     g = np.empty_like(frames)
     for j in range(NUM_JOINTS):
         if j in MULTI_CHILD:
             g[:, j] = _wahba_children(j, pos, rest)
         elif smpl_frames:
             g[:, j] = _from_source_frame(j, pos, frames[:, j], rest)
-        elif j in LEAVES:  # on average, the leaf's local rotation is the identity
+        elif j in leaves:  # on average, the leaf's local rotation is the identity
             c = _mean_rotation(np.swapaxes(frames[:, j], -1, -2) @ g[:, PARENTS[j]])
             g[:, j] = frames[:, j] @ c
         else:
@@ -179,6 +182,8 @@ def proxy(clip: MocapClip, jmap: JointMap, smpl: Body) -> tuple[np.ndarray, np.n
         pos[:, j] = (1.0 - f) * pos[:, a] + f * pos[:, d]
         qa, qd = rot.matrix_to_quat(frames[:, a]), rot.matrix_to_quat(frames[:, d])
         frames[:, j] = rot.quat_to_matrix(rot.quat_slerp(qa, qd, f))
+    for j, a in jmap.extended.items():  # a foot at its ankle: only the ankle's frame is known
+        pos[:, j], frames[:, j] = pos[:, a], frames[:, a]
     return pos, frames
 
 

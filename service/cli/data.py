@@ -2,6 +2,7 @@
 
 s2stream data inspect 02_01.amc.gz --asf 02.asf --json
 s2stream data convert walk.bvh.gz --out walk.npz --normalize-height
+s2stream data convert blender.bvh --out take.npz --up-axis z
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import Any
 from service.cli.record import register_data_commands
 
 UNITS = ("m", "cm", "mm", "in")
+UP_AXES = ("auto", "y", "z")  # model.data.readers.UP_AXES, without importing numpy for --help
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -81,6 +83,13 @@ def _source_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--units", choices=UNITS, default=None, help="the file's length unit (default: guessed)"
     )
+    p.add_argument(
+        "--up-axis",
+        choices=UP_AXES,
+        default="auto",
+        help="the file's up axis; a Z-up file is turned to +Y up (default: %(default)s, detected "
+        "from where the head is above the feet)",
+    )
 
 
 def _height(text: str) -> float:
@@ -97,7 +106,7 @@ def run_inspect(args: argparse.Namespace) -> int:
     from model.data.naming import map_joints
     from model.data.readers import inspect_summary, read_mocap
 
-    clip = read_mocap(args.file, asf=args.asf, units=args.units)
+    clip = read_mocap(args.file, asf=args.asf, units=args.units, up_axis=args.up_axis)
     summary = inspect_summary(clip)
     try:
         summary["smpl_map"] = map_joints(clip.joint_names, clip.parents, clip.offsets).describe()
@@ -115,6 +124,7 @@ def _as_text(s: dict[str, Any]) -> str:
         f"{s['name']} ({s['format']})",
         f"  frames   {s['frames']} @ {s['fps']:g} fps = {s['duration_s']:.2f} s",
         f"  units    {s['units_guess']}",
+        f"  up axis  {s['meta'].get('up_axis', 'y')} ({s['meta'].get('up_axis_reason', 'given')})",
         f"  joints   {s['num_joints']}",
     ]
     for j in s["joints"]:
@@ -135,7 +145,7 @@ def run_convert(args: argparse.Namespace) -> int:
     if args.out.suffix != ".npz":
         raise ValueError(f"{args.out}: the output clip must be an .npz file")
     synonyms = load_synonyms(args.synonyms) if args.synonyms else None
-    src = read_mocap(args.file, asf=args.asf, units=args.units)
+    src = read_mocap(args.file, asf=args.asf, units=args.units, up_axis=args.up_axis)
     clip = retarget(
         src,
         body=args.body,
@@ -144,6 +154,7 @@ def run_convert(args: argparse.Namespace) -> int:
         extra_synonyms=synonyms,
     )
     clip.meta["source_file"] = str(args.file)
+    clip.meta["source_up_axis"] = src.meta.get("up_axis", "y")
     clip.save(args.out)
     print(
         f"{args.out}: {clip.num_frames} frames @ {clip.fps:g} fps from {src.num_frames} @ "

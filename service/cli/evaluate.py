@@ -13,7 +13,7 @@ from pathlib import Path
 # The keys of model.eval_batch.OVERRIDE_KEYS (kept literal: the CLI imports no torch to start).
 SET_KEYS = (
     "use_prior, guidance.penetration, guidance.phase, diffusion.steps, stride, "
-    "scene.floor_anchor, prior.temperature, align_hands"
+    "scene.floor_anchor, prior.temperature, align_hands, align_feet"
 )
 
 # The shipped checkpoint (used when --checkpoint is not given).
@@ -67,6 +67,23 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="lift motion and scene together by this much (scene-awareness check, e.g. 0.3)",
     )
     p.add_argument("--seed", type=int, default=0, help="sampler and scene seed (default: 0)")
+    p.add_argument(
+        "--body-scale",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="ground truth on the ×S skeleton: bones and root translation scaled about the floor, "
+        "feet still on it (default 1: the clip as retargeted)",
+    )
+    p.add_argument(
+        "--assume-scale",
+        choices=("true", "calibrated", "estimated", "none"),
+        default="estimated",
+        help="what the model is told of the user's size: true (S itself, as a session's create "
+        "body), calibrated (measured by a T-pose calibration of the ×S body), estimated (the "
+        "online estimate from the standing head height, as the service does by default), none "
+        "(S = 1); default: estimated",
+    )
     p.add_argument(
         "--split",
         choices=("val",),
@@ -122,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
     report, results = evaluate(
         model, data, mode=args.mode, settings=settings, scene=scene,
         world_offset=args.world_offset, seed=args.seed, asf=args.asf, batch=args.batch,
+        body_scale=args.body_scale, assume_scale=args.assume_scale,
     )  # fmt: skip
     report["checkpoint"] = str(ckpt)
     if args.split is not None:

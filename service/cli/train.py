@@ -2,12 +2,18 @@
 
 s2stream train all --data ../shared/data/mocap --config realtime --out runs/rt --steps 2000
 s2stream train denoiser --data clips/ --out runs/rt --resume
+s2stream train baseline --data clips/ --out runs/ft --config checkpoints/baseline.pt \
+    --init-from checkpoints/baseline.pt --steps 500 --set train.mirror=0.5
 """
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from model.config import S2FusionConfig
 
 PARTS = ("prior", "pae", "denoiser", "baseline", "all")
 
@@ -19,8 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Train one part of the model (pae, prior, denoiser), the regression "
         "baseline, or all of them in order (pae → prior → denoiser → baseline). Mocap is read and "
         "retargeted once into a cache; windows get random world yaw/height and synthesized "
-        "scenes. Checkpoints, optimizer state and a loss history (history.jsonl) go to --out; "
-        "--resume continues from them.",
+        "scenes, and with --set train.mirror=... etc. mirroring, body scale, time warping and "
+        "tracker noise (docs/training.md). Checkpoints, optimizer state and a loss history "
+        "(history.jsonl) go to --out; --resume continues from them.",
     )
     p.add_argument("part", choices=PARTS, help="what to train")
     p.add_argument(
@@ -30,7 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--config",
         default="realtime",
-        help="model configuration: realtime, paper or tiny (default: %(default)s)",
+        help="model configuration: realtime, paper, tiny, or a checkpoint file whose config is "
+        "taken (to fine-tune a shipped model as it was configured; default: %(default)s)",
     )
     p.add_argument("--out", type=Path, required=True, help="output folder (checkpoints, history)")
     p.add_argument("--steps", type=int, default=None, help="steps per part (default: the config's)")
@@ -64,21 +72,25 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="change a config setting (repeatable), e.g. --set use_scene=false for an ablation; "
-        "dotted keys reach sections (guidance.beta=0.02); ignored on --resume of a checkpoint",
+        help="change a config setting (repeatable), e.g. --set use_scene=false for an ablation, "
+        "--set train.mirror=0.5 for an augmentation; dotted keys reach sections "
+        "(guidance.beta=0.02); ignored on --resume of a checkpoint",
     )
     p.add_argument(
         "--init-from",
         type=Path,
         default=None,
         metavar="CKPT",
-        help="start a fresh S²Fusion with --init-parts copied from this checkpoint (e.g. an "
-        "ablation's denoiser on the full model's PAE and prior)",
+        help="start a fresh run from this checkpoint: an S²Fusion with --init-parts copied (e.g. "
+        "an ablation's denoiser on the full model's PAE and prior), or a baseline copied whole; "
+        "copied parts that this call trains are fine-tuned for --steps more steps with a fresh "
+        "optimizer",
     )
     p.add_argument(
         "--init-parts",
         default="pae,prior",
-        help="comma-separated parts copied by --init-from (default: %(default)s)",
+        help="comma-separated parts copied by --init-from: pae, prior, denoiser (default: "
+        "%(default)s)",
     )
     p.add_argument(
         "--denoiser-from",
@@ -104,7 +116,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from model.config import get_config, with_overrides
+    from model.config import with_overrides
     from model.dataset import WindowDataset, build_cache
     from model.train import LoopSettings, train
 
@@ -114,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None and value <= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
-    cfg = with_overrides(get_config(args.config), args.overrides)
+    cfg = with_overrides(_base_config(args.config), args.overrides)
     init_parts = tuple(x.strip() for x in args.init_parts.split(",") if x.strip())
     unknown = sorted(set(init_parts) - {"pae", "prior", "denoiser"})
     if unknown:
@@ -156,3 +168,16 @@ def run(args: argparse.Namespace) -> int:
     for kind, path in result.checkpoints.items():
         print(f"{kind}: {path}")
     return 0
+
+
+def _base_config(name: str) -> S2FusionConfig:
+    """A named configuration, or the one stored in a checkpoint file."""
+    from model.config import get_config
+
+    if name.endswith(".pt"):
+        from model.checkpoint import load_checkpoint
+
+        if not Path(name).is_file():
+            raise ValueError(f"--config: no checkpoint at {name}")
+        return load_checkpoint(name)[0].cfg
+    return get_config(name)

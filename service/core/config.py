@@ -62,6 +62,9 @@ class Settings(BaseSettings):
     sampler_stride: int | None = Field(default=1, ge=1)
     sampler_steps: int | None = Field(default=1, ge=1)
     sampler_guidance: bool = False
+    # A session told nothing of the user's size (no create body, no calibration) estimates it
+    # from the standing head height (model.body_scale); false: the model's own body.
+    body_estimate: bool = True
     # Worker: frames a session may have waiting for the model before the oldest are dropped.
     max_model_backlog: int = Field(default=40, ge=1)
     # The model backend and its runtime (docs/service.md "Model worker"): worker threads, torch

@@ -129,10 +129,12 @@ async def pose_stream(ws: WebSocket, session_id: str) -> None:
     streams: Streams = ws.app.state.streams
     sub, resume = session.hub.subscribe(from_seq)
     model = session.config.model
+    body = session.announced_body
     hello = wire.hello(
         session_id=session.id,
         options=opts,
-        rest_positions=model.rest_positions(),
+        rest_positions=session.rest_positions_at(body.value),
+        body=body.to_json(),
         fps=model.fps,
         untrained=model.untrained,
         model=model.describe(),

@@ -156,6 +156,7 @@ def test_switch_rows_flip_the_shipped_setting(tmp_path: Path) -> None:
         "no-penetration-guidance": {"guidance.penetration": False},
         "with-phase-guidance": {"guidance.phase": True},
         "no-hand-alignment": {"align_hands": False},
+        "no-foot-alignment": {"align_feet": False},
     }
     missing = eval_report._switch_rows(tmp_path / "absent.pt", 8)
     assert [v.name for v in missing][2] == "no-phase-guidance"

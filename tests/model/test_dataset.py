@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import shutil
 from pathlib import Path
 
@@ -10,6 +11,8 @@ import numpy as np
 import pytest
 import torch
 
+from model.augment import MIRROR_JOINTS, Augmentation, mirror_error_bound, mirror_positions
+from model.batch import Batch
 from model.config import get_config
 from model.dataset import (
     MotionCache,
@@ -235,3 +238,140 @@ def test_cold_start_windows_are_padded_like_the_streaming_sampler(cache: MotionC
     assert (~drawn.mask).any(dim=1).all() and drawn.mask[:, -1].all()  # k >= 1 real frames
     none = ds.sample("train", 32, np.random.default_rng(1), scene=False)
     assert not (~none.mask).any()  # (these clips are longer than the window)
+
+
+# Recorded with the dataset as it was before the augmentations existed (tiny config, yaw
+# removed, these three walk clips): a default config must give the same batches bit for bit,
+# and leave the generator where it left it.
+_BEFORE_AUGMENTATION = [
+    (dict(scene=True, cold_start=0.5), "423a79cac5533ceb", 2755218347450534414),
+    (dict(scene=False, offset=True), "6d3975cd3000418d", 3893328472462677366),
+]
+
+
+def _digest(b: Batch) -> str:
+    h = hashlib.sha256()
+    for t in (b.features, b.motion, b.joints, b.root, b.scene_points, b.world_dy):
+        if t is not None:
+            h.update(t.numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+@pytest.mark.parametrize(("kwargs", "digest", "next_draw"), _BEFORE_AUGMENTATION)
+def test_a_default_config_gives_the_batches_of_before_the_augmentations(
+    cache: MotionCache, kwargs: dict, digest: str, next_draw: int
+) -> None:
+    cfg = dataclasses.replace(get_config("tiny"), remove_yaw=True)
+    ds = WindowDataset(cache, cfg, val_fraction=0.3, seed=0, stride=4)
+    for aug in (None, Augmentation.from_train(cfg.train)):
+        rng = np.random.default_rng(5)
+        b = ds.sample("train", 6, rng, augmentation=aug, **kwargs)
+        assert b.scale is None
+        assert _digest(b) == digest
+        assert rng.integers(1 << 62) == next_draw
+
+
+FULL = Augmentation(
+    mirror=0.5, scale=(0.85, 1.15), speed=(0.8, 1.25), pos_noise_m=0.005, rot_noise_deg=2.0,
+    dropout=0.1,
+)  # fmt: skip
+
+
+@pytest.mark.parametrize("remove_yaw", [False, True])
+def test_augmented_batches_are_finite_and_their_joints_are_fk_on_their_skeleton(
+    cache: MotionCache, remove_yaw: bool
+) -> None:
+    cfg = dataclasses.replace(get_config("tiny"), remove_yaw=remove_yaw)
+    ds = WindowDataset(cache, cfg, val_fraction=0.0, stride=4)
+    b = ds.sample("train", 8, np.random.default_rng(2), cold_start=0.5, augmentation=FULL)
+    assert b.scale is not None and b.scale.shape == (8,)
+    assert bool(((b.scale >= 0.85) & (b.scale <= 1.15)).all()) and b.scale.std() > 0
+    for t in (b.features, b.motion, b.joints, b.root, b.scene_points):
+        assert t is not None and bool(torch.isfinite(t).all())
+    local = rot6d_to_matrix(b.motion.reshape(8, 16, NUM_JOINTS, 6))
+    offsets = torch.tensor(load_body().offsets, dtype=torch.float32)
+    for i in range(8):
+        _, fk = forward_kinematics(local[i], b.root[i], offsets * b.scale[i])
+        assert torch.allclose(fk, b.joints[i], atol=1e-4)
+    # Rotations stay rotations through slerp and mirroring.
+    det = torch.linalg.det(local)
+    assert torch.allclose(det, torch.ones_like(det), atol=1e-4)
+
+
+def _plain(ds: WindowDataset, clips: np.ndarray, starts: np.ndarray, aug: Augmentation) -> Batch:
+    return ds.batch(clips, starts, np.random.default_rng(0), scene=False, augment=False,
+                    augmentation=aug)  # fmt: skip
+
+
+def test_mirrored_and_scaled_windows_are_the_reflected_and_scaled_ones(
+    cache: MotionCache,
+) -> None:
+    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    clips, starts = np.array([0, 1]), np.array([0, 20])
+    plain = _plain(ds, clips, starts, Augmentation())
+    mirrored = _plain(ds, clips, starts, Augmentation(mirror=1.0))
+    reflected = mirror_positions(plain.joints[:, :, list(MIRROR_JOINTS)])
+    gap = (mirrored.joints - reflected).norm(dim=-1)
+    # Each window is placed by its own head: the head's gap at the first frame moves it all.
+    bound = mirror_error_bound(ds.offsets)
+    assert bool((gap <= bound + bound[15] + 1e-5).all())
+    # On the walk: under 2 cm anywhere (the skeleton's asymmetry, not an error of the batch).
+    assert 1e-3 < gap.max() < 0.02
+    # The mirrored walk's left wrist tracker follows the walk's right wrist, reflected.
+    assert torch.allclose(mirrored.features[..., 18 + 12 : 18 + 15],
+                          reflected[..., 20, :], atol=0.02)  # fmt: skip
+    scaled = _plain(ds, clips, starts, Augmentation(scale=(1.1, 1.1)))
+    # Captured world, floor at y = 0: the whole window, feet and root path, is 1.1 × as large.
+    assert torch.allclose(scaled.joints, 1.1 * plain.joints, atol=1e-5)
+    assert torch.allclose(scaled.motion, plain.motion)
+
+
+def test_a_time_warped_window_plays_the_clip_at_its_speed(cache: MotionCache) -> None:
+    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    clips = np.array([0, 0])
+    plain = _plain(ds, clips, np.array([0, 16]), Augmentation())
+    fast = _plain(ds, clips[:1], np.array([0]), Augmentation(speed=(2.0, 2.0)))
+    frames = torch.cat([plain.motion[0], plain.motion[1]])  # clip frames 0..31
+    assert torch.allclose(fast.motion[0], frames[::2], atol=1e-5)
+    slow = _plain(ds, clips[:1], np.array([0]), Augmentation(speed=(0.5, 0.5)))
+    assert torch.allclose(slow.motion[0, ::2], plain.motion[0, :8], atol=1e-5)
+    mid = slow.motion[0, 1].reshape(22, 6)  # halfway between frames 0 and 1
+    lo, hi = plain.motion[0, 0].reshape(22, 6), plain.motion[0, 1].reshape(22, 6)
+    assert ((mid - lo).abs() <= (hi - lo).abs() + 1e-4).all()
+
+
+def test_tracker_noise_and_dropout_reach_the_features_only(cache: MotionCache) -> None:
+    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    clips, starts = np.array([0, 1, 2]), np.array([0, 8, 30])
+    plain = _plain(ds, clips, starts, Augmentation())
+    noisy = _plain(ds, clips, starts, Augmentation(pos_noise_m=0.01, rot_noise_deg=3.0))
+    assert torch.allclose(noisy.motion[:, :, 6:], plain.motion[:, :, 6:])  # body untouched
+    assert not torch.allclose(noisy.features, plain.features, atol=1e-3)
+    dropped = _plain(ds, clips, starts, Augmentation(dropout=0.5))
+    head = dropped.features[..., 12:15]
+    held = (head[:, 1:] == head[:, :-1]).all(-1)  # a held head sample repeats the last one
+    assert 0.3 < held.float().mean() < 0.7
+
+
+def test_validation_windows_are_never_augmented(cache: MotionCache) -> None:
+    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.34, seed=0, stride=4)
+    with pytest.raises(ValueError, match="never augmented"):
+        ds.sample("val", 2, np.random.default_rng(0), augmentation=FULL)
+    assert ds.sample("val", 2, np.random.default_rng(0), augmentation=Augmentation()).scale is None
+
+
+def test_batches_keep_their_scale_through_collate_and_the_offset_removal(
+    cache: MotionCache,
+) -> None:
+    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    rng = np.random.default_rng(0)
+    scaled = ds.sample("train", 2, rng, scene=False, offset=True, augmentation=FULL)
+    plain = ds.sample("train", 3, rng, scene=False, offset=True)
+    both = Batch.collate([scaled, plain])
+    assert both.scale is not None and scaled.scale is not None
+    assert torch.equal(both.scale, torch.cat([scaled.scale, torch.ones(3)]))
+    assert Batch.collate([plain, plain]).scale is None
+    back = scaled.without_world_offset(torch.ones(2, dtype=torch.bool))
+    assert back.scale is scaled.scale
+    with pytest.raises(ValueError, match=r"Batch\.scale"):
+        dataclasses.replace(scaled, scale=torch.ones(3))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -50,7 +51,11 @@ def checkpoint(model: S2Fusion, tmp_path_factory: pytest.TempPathFactory) -> Pat
 
 @pytest.mark.slow
 def test_ground_truth_is_the_retargeted_clip(model: S2Fusion) -> None:
-    res = evaluate_file(model, CLIP)
+    # Without the foot alignment, which lifts the whole body when a random-weight pose puts a
+    # hip under the floor (the legs cannot reach above it).
+    plain = S2Fusion(dataclasses.replace(model.cfg, align_feet=False))
+    plain.load_state_dict(model.state_dict())
+    res = evaluate_file(plain.eval(), CLIP)
     _, joints = retarget(read_mocap(CLIP)).fk()
     assert np.allclose(res.gt_joints, joints, atol=1e-5)
     assert res.pred_joints.shape == res.gt_joints.shape == (len(joints), 22, 3)

@@ -166,7 +166,7 @@ def test_out_of_range_override_names_the_field() -> None:
         apply(model, InferenceSettings(overrides={"stride": 99}))
     assert set(OVERRIDE_KEYS) == {
         "use_prior", "guidance.penetration", "guidance.phase", "diffusion.steps", "stride",
-        "scene.floor_anchor", "prior.temperature", "align_hands",
+        "scene.floor_anchor", "prior.temperature", "align_hands", "align_feet",
     }  # fmt: skip
     assert dataclasses.is_dataclass(model.cfg)
     assert ", ".join(OVERRIDE_KEYS) == cli_evaluate.SET_KEYS  # the CLI's help lists them all

@@ -12,12 +12,13 @@ import numpy as np
 import pytest
 import torch
 
+from model.augment import Augmentation
 from model.batch import Batch
 from model.checkpoint import load_checkpoint
 from model.config import get_config, with_overrides
 from model.dataset import MotionCache, WindowDataset, build_cache
 from model.s2fusion import S2Fusion
-from model.train import LoopSettings, lr_factor, parts_of, train
+from model.train import LoopSettings, Part, lr_factor, parts_of, train
 from service.cli import main
 
 CMU = Path(__file__).resolve().parents[2] / "assets" / "cmu"
@@ -250,3 +251,139 @@ def test_snapshots_keep_the_weights_every_n_steps(data: WindowDataset, tmp_path:
     # Step 4's weights, not the final ones.
     pairs = zip(snap.parameters(), last.parameters(), strict=True)
     assert not all(torch.equal(a, b) for a, b in pairs)
+
+
+AUGMENTED = [
+    "train.mirror=0.5", "train.body_scale_min=0.85", "train.body_scale_max=1.15",
+    "train.speed_min=0.8", "train.speed_max=1.25", "train.tracker_pos_noise_m=0.005",
+    "train.tracker_rot_noise_deg=2", "train.tracker_dropout=0.1",
+]  # fmt: skip
+
+
+def test_training_batches_take_the_augmentations_and_validation_does_not(
+    data: WindowDataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    seen: list[tuple[str, Augmentation | None]] = []
+    real = WindowDataset.sample
+
+    def sample(self: WindowDataset, split: str, *args: Any, **kwargs: Any) -> Batch:
+        seen.append((split, kwargs.get("augmentation")))
+        return real(self, split, *args, **kwargs)
+
+    monkeypatch.setattr(WindowDataset, "sample", sample)
+    cfg = with_overrides(get_config("tiny"), AUGMENTED)
+    train("baseline", data, cfg, tmp_path, steps=2, loop=QUIET, log=lambda m: None)
+    expected = Augmentation.from_train(cfg.train)
+    assert expected.active and seen.count(("train", expected)) == 2
+    assert {a for split, a in seen if split == "val"} == {None}
+
+
+def _lr(out: Path, kind: str, part: str) -> float:
+    state = torch.load(out / f"{kind}.state.pt", weights_only=False)
+    return float(state["optim"][part]["param_groups"][0]["lr"])
+
+
+def test_fine_tuning_every_part_from_a_checkpoint_trains_steps_more(
+    data: WindowDataset, tmp_path: Path
+) -> None:
+    src, out = tmp_path / "src", tmp_path / "ft"
+    cfg = get_config("tiny")
+    parts: tuple[Part, ...] = ("pae", "prior", "denoiser")
+    for i, part in enumerate(parts):
+        train(part, data, cfg, src, steps=2, loop=QUIET, log=lambda m: None, resume=i > 0)
+    source, _ = load_checkpoint(src / "s2fusion.pt")
+    ft = with_overrides(cfg, AUGMENTED)
+    loop = LoopSettings(log_every=1, val_every=2, val_batches=1, ckpt_every=2, warmup=4)
+    logs: list[str] = []
+    train(
+        "denoiser", data, ft, out, steps=2, loop=loop, log=logs.append,
+        init_from=src / "s2fusion.pt", init_parts=("pae", "prior", "denoiser"),
+    )  # fmt: skip
+    model, meta = load_checkpoint(out / "s2fusion.pt")
+    assert isinstance(model, S2Fusion) and isinstance(source, S2Fusion)
+    assert meta["meta"]["steps"] == {"pae": 2, "prior": 2, "denoiser": 4}
+    assert meta["meta"]["init_from"]["steps"] == {"pae": 2, "prior": 2, "denoiser": 2}
+    assert model.cfg.train.mirror == 0.5
+    assert any("fine-tuning from the copied 2 steps: 2 more" in m for m in logs)
+    assert [r["step"] for r in _history(out) if r["split"] == "train"] == [3, 4]
+    assert all(np.isfinite(r["loss"]) for r in _history(out))
+    for part in ("pae", "prior"):  # copied, not trained by this call
+        for k, v in getattr(source, part).state_dict().items():
+            assert torch.equal(getattr(model, part).state_dict()[k], v), (part, k)
+    assert model.scene_encoder is not None and source.scene_encoder is not None
+    moved = zip(model.denoiser.parameters(), source.denoiser.parameters(), strict=True)
+    assert not all(torch.equal(a, b) for a, b in moved)  # the denoiser trained on
+    # A fresh optimizer whose warm-up starts at the fine-tuning's first step: 2 of 4.
+    assert _lr(out, "s2fusion", "denoiser") == pytest.approx(cfg.train.lr * 2 / 4)
+    # Resumed, --steps still counts from the copied steps; another copied part fine-tunes too.
+    logs.clear()
+    train("denoiser", data, ft, out, steps=3, loop=loop, log=logs.append, resume=True)
+    assert any("resuming at step 4/5" in m for m in logs)
+    train("pae", data, ft, out, steps=1, loop=loop, log=lambda m: None, resume=True)
+    _, meta = load_checkpoint(out / "s2fusion.pt")
+    assert meta["meta"]["steps"] == {"pae": 3, "prior": 2, "denoiser": 5}
+    # "all" keeps the copied parts as they are (an ablation's reuse) and trains the others.
+    res = train(
+        "all", data, cfg, tmp_path / "all", steps=1, loop=QUIET, log=lambda m: None,
+        init_from=src / "s2fusion.pt",
+    )  # fmt: skip
+    assert res.steps == {"pae": 2, "prior": 2, "denoiser": 1, "baseline": 1}
+    kept, _ = load_checkpoint(tmp_path / "all" / "s2fusion.pt")
+    for k, v in source.prior.state_dict().items():
+        assert torch.equal(kept.prior.state_dict()[k], v), k
+
+
+def test_fine_tuning_the_baseline_starts_from_its_weights(
+    data: WindowDataset, tmp_path: Path
+) -> None:
+    src = tmp_path / "src"
+    train("baseline", data, get_config("tiny"), src, steps=2, loop=QUIET, log=lambda m: None)
+    source, _ = load_checkpoint(src / "baseline.pt")
+    # lr 0: the weights stay as copied, so the copy itself is checked.
+    frozen = with_overrides(get_config("tiny"), ["train.lr=0.0"])
+    kw: dict[str, Any] = dict(
+        steps=2, loop=QUIET, log=lambda m: None, init_from=src / "baseline.pt"
+    )
+    train("baseline", data, frozen, tmp_path / "copy", **kw)
+    copy, meta = load_checkpoint(tmp_path / "copy" / "baseline.pt")
+    assert meta["meta"]["steps"] == {"baseline": 4} and meta["meta"]["done"] == ["baseline"]
+    for (name, a), b in zip(copy.state_dict().items(), source.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
+    train("baseline", data, with_overrides(get_config("tiny"), AUGMENTED), tmp_path / "ft", **kw)
+    tuned, _ = load_checkpoint(tmp_path / "ft" / "baseline.pt")
+    pairs = zip(tuned.parameters(), source.parameters(), strict=True)
+    assert not all(torch.equal(a, b) for a, b in pairs)
+    # The source must be of the model's kind.
+    with pytest.raises(ValueError, match="not an S²Fusion checkpoint"):
+        train("pae", data, get_config("tiny"), tmp_path / "bad", **kw)
+
+
+def test_cli_fine_tunes_from_a_checkpoint_with_augmentation_settings(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    clip, asf = CMU / "02_01.amc.gz", CMU / "02.asf"
+    common = ["--data", str(clip), "--asf", str(asf), "--steps", "1", "--val-fraction", "0"]
+    src, ft = tmp_path / "src", tmp_path / "ft"
+    argv = ["train", "baseline", *common, "--config", "tiny", "--out", str(src)]
+    sets = ["--set", "train.mirror=0.5", "--set", "train.speed_max=1.25"]
+    assert main([*argv, *sets, "--cache", str(tmp_path / "cache")]) == 0
+    _, meta = load_checkpoint(src / "baseline.pt")
+    assert meta["config"]["train"]["mirror"] == 0.5 and meta["config"]["train"]["speed_max"] == 1.25
+    ckpt = str(src / "baseline.pt")
+    # As the fine-tuning recipe runs it: --resume from the first call, on an empty folder.
+    tune = ["train", "baseline", *common, "--init-from", ckpt, "--out", str(ft), "--resume"]
+    extra = ["--set", "train.tracker_dropout=0.1", "--cache", str(tmp_path / "cache")]
+    assert main([*tune, "--config", ckpt, *extra]) == 0
+    _, meta = load_checkpoint(ft / "baseline.pt")
+    assert meta["meta"]["steps"] == {"baseline": 2}
+    assert meta["config"]["name"] == "tiny" and meta["config"]["train"]["mirror"] == 0.5
+    assert meta["config"]["train"]["tracker_dropout"] == 0.1
+    capsys.readouterr()
+    assert main([*tune, "--config", ckpt, *extra]) == 0  # run again: nothing left to do
+    assert "already trained (2 >= 2 steps)" in capsys.readouterr().err
+    assert main([*argv, "--set", "train.mirror=2"]) == 2
+    assert "train.mirror must be in [0, 1]" in capsys.readouterr().err
+    assert main([*argv, "--set", "train.body_scale_min=1.2"]) == 2
+    assert "body_scale_min/max" in capsys.readouterr().err
+    assert main([*tune, "--config", str(tmp_path / "none.pt")]) == 2
+    assert "--config: no checkpoint" in capsys.readouterr().err

@@ -164,6 +164,7 @@ def test_the_hello_describes_the_version_the_subscriber_gets() -> None:
             session_id="s",
             options=opts,
             rest_positions=np.zeros((22, 3)),
+            body={"scale": 1.0, "source": "none"},
             fps=30.0,
             untrained=True,
             model={},
