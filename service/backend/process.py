@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import io
 import logging
 import multiprocessing as mp
 import queue
@@ -67,6 +68,16 @@ def _unpack(obj: Any) -> Any:
     return obj
 
 
+def _model_bytes(model: WindowModel) -> bytes:
+    """The model as `torch.save` bytes. Sent as an object, torch's multiprocessing reductions would
+    move every parameter into shared memory and keep a file descriptor open per tensor for as
+    long as the model lives (hundreds per model: a long-lived service or a test run creating
+    many runs out of descriptors)."""
+    buf = io.BytesIO()
+    torch.save(model, buf)
+    return buf.getvalue()
+
+
 class _Child:
     """One model process and the models it already holds (by the parent's model id)."""
 
@@ -89,7 +100,7 @@ class _Child:
         """The results and the CPU seconds the child spent on them."""
         key = id(model)
         if key not in self.models:
-            self.conn.send(("model", key, model))
+            self.conn.send(("model", key, _model_bytes(model)))
             self._reply()
             self.models.add(key)
         self.conn.send(("run", key, _pack(list(requests))))
@@ -207,7 +218,7 @@ def _serve(conn: Connection, runtime: str, threads: int, cache_dir: Path | None)
             return
         try:
             if op == "model":
-                models[key] = payload.eval()
+                models[key] = torch.load(io.BytesIO(payload), weights_only=False).eval()
                 backend.warm_up(models[key])
                 conn.send(("ok", None))
                 continue

@@ -96,3 +96,24 @@ def test_a_killed_model_process_fails_one_call_and_the_next_is_served(
 def test_a_bad_worker_count_is_refused() -> None:
     with pytest.raises(ValueError, match="workers"):
         ProcessBackend(workers=0)
+
+
+def _open_fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="no /proc/self/fd on this OS")
+def test_handing_models_to_a_model_process_leaks_no_file_descriptors() -> None:
+    _stream(InProcessBackend(), 1)  # whatever the first use opens for good
+    before = _open_fds()
+    for seed in range(3):  # three services' worth of models, each with its own process
+        backend = ProcessBackend(workers=1, runtime="torch", threads=1)
+        model = untrained_model("tiny", seed=seed).model
+        sampler = StreamingSampler(model, SCENE, seed=0, stride=1)
+        f = _frame(0)
+        sampler.add(f.positions, f.orientations)
+        request = sampler.prepare()
+        assert request is not None
+        backend.run(model, [request])
+        backend.close()
+    assert _open_fds() - before < 10  # one per tensor was hundreds per model
