@@ -243,17 +243,17 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--sessions", type=_int_list, default=[1, 2, 4, 8], help="levels, e.g. 1,2,4,8")
-    p.add_argument("--seconds", type=_positive, default=60.0, help="measured per level")
-    p.add_argument("--warmup", type=_positive, default=6.0, help="before measuring (≥ 4.5)")
-    p.add_argument("--probe-seconds", type=_positive, default=2.0, help="clock probe recording")
+    p.add_argument("--sessions", type=int_list, default=[1, 2, 4, 8], help="levels, e.g. 1,2,4,8")
+    p.add_argument("--seconds", type=positive, default=60.0, help="measured per level")
+    p.add_argument("--warmup", type=positive, default=6.0, help="before measuring (≥ 4.5)")
+    p.add_argument("--probe-seconds", type=positive, default=2.0, help="clock probe recording")
     p.add_argument(
         "--stagger-frames", type=float, default=6.0, help="most frame periods between starts"
     )
     p.add_argument("--seed", type=int, default=0, help="start staggering")
     p.add_argument("--baseline-source", type=Path, default=None, help="source tree of the old path")
     p.add_argument(
-        "--baseline-levels", type=_int_list, default=None, help="default: the --sessions levels"
+        "--baseline-levels", type=int_list, default=None, help="default: the --sessions levels"
     )
     p.add_argument("--no-reference", action="store_true", help="skip the reference runs")
     p.add_argument(
@@ -269,7 +269,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--guidance", choices=("on", "off"), default=None, help="default: server's")
     p.add_argument("--jitter-ms", type=float, default=3.0, help="replay pacing jitter")
     p.add_argument("--scene", default="simple_room")
-    p.add_argument("--max-clip-s", type=_positive, default=12.0, help="mocap clips cut to this")
+    p.add_argument("--max-clip-s", type=positive, default=12.0, help="mocap clips cut to this")
     p.add_argument(
         "--clips",
         type=_existing,
@@ -372,7 +372,7 @@ def _comparison(sections: dict[str, Any]) -> list[dict[str, Any]]:
     return [rows[k] for k in sorted(rows)]
 
 
-def _int_list(text: str) -> list[int]:
+def int_list(text: str) -> list[int]:
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
@@ -382,7 +382,7 @@ def _int_list(text: str) -> list[int]:
     return values
 
 
-def _positive(text: str) -> float:
+def positive(text: str) -> float:
     try:
         value = float(text)
     except ValueError:

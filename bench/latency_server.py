@@ -36,10 +36,17 @@ class Server:
     """`with Server(...) as srv:` starts it and waits until it answers; leaving stops it."""
 
     def __init__(
-        self, spec: ServerSpec, *, checkpoint: Path | None, data_dir: Path, log: Path
+        self,
+        spec: ServerSpec,
+        *,
+        checkpoint: Path | None,
+        data_dir: Path,
+        log: Path,
+        start_timeout_s: float = START_TIMEOUT_S,
     ) -> None:
         """`checkpoint` None: random weights (`--untrained`, seeded alike in every server)."""
         self.spec, self.checkpoint, self.data_dir, self.log = spec, checkpoint, data_dir, log
+        self.start_timeout_s = start_timeout_s
         self.port = _free_port()
         self.rest = RestClient(f"http://127.0.0.1:{self.port}", timeout_s=60.0)
         self._proc: subprocess.Popen[bytes] | None = None
@@ -90,7 +97,7 @@ class Server:
             proc.wait(timeout=10)
 
     def _wait_healthy(self) -> None:
-        deadline = time.monotonic() + START_TIMEOUT_S
+        deadline = time.monotonic() + self.start_timeout_s
         while True:
             try:
                 self.rest.request("GET", "/healthz")

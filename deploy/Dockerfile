@@ -1,13 +1,22 @@
-# The s2stream service image (REST + WebSockets + the embedded model worker).
+# The s2stream service image (REST + WebSockets + the embedded model worker); built with the
+# `ray` extra, also the image of the Ray head and worker nodes.
 #
 # CPU by default. CUDA variant: build with
 #   --build-arg TORCH_INDEX=https://download.pytorch.org/whl/cu126
 # (the CUDA wheels bundle their runtime libraries; the host needs the NVIDIA driver and the
 # NVIDIA container toolkit, and the compose service the `gpus`/`deploy.resources` stanza).
+#
+# EXTRAS: the package extras installed (default `server`). `--build-arg EXTRAS=server,ray` adds
+# Ray Serve, for the gateway with `S2STREAM_MODEL_BACKEND=ray` and for the Ray head and worker
+# containers (the `ray` profile of docker-compose.yml). Ray keeps its object store in /dev/shm,
+# which Docker sizes at 64 MB: give those containers more (compose `shm_size`, `docker run
+# --shm-size`) and start Ray with an `--object-store-memory` below it, else Ray falls back to a
+# store on disk.
 # Not built by the project's CI (no Docker engine there).
 FROM python:3.11-slim
 
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+ARG EXTRAS=server
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
 
 # libusb for pyusb, libhidapi for the hidraw backend of hidapi (USB/HID trackers).
@@ -24,8 +33,9 @@ COPY drivers ./drivers
 COPY model ./model
 COPY replay ./replay
 COPY assets ./assets
-# Editable: the service finds assets/ and checkpoints/ next to its sources (/app).
-RUN pip install -e '.[server]' && mkdir -p /app/checkpoints /var/lib/s2stream \
+# Editable: the service finds assets/ and checkpoints/ next to its sources (/app). Double quotes:
+# the shell expands ${EXTRAS}.
+RUN pip install -e ".[${EXTRAS}]" && mkdir -p /app/checkpoints /var/lib/s2stream \
     && useradd --system --uid 10001 --home-dir /var/lib/s2stream s2stream \
     && chown s2stream /var/lib/s2stream
 

@@ -257,12 +257,12 @@ def evaluate_clips(
     else:
         scenes = [_moved(sc, world_offset) for sc in clip_scenes]
     moved = [lifted(gt, world_offset) for gt in clips]
-    # The baseline ignores the scene: no crops for it (its results do not change).
+    # Every model's feet stand on the clip's scene (a model that does not read it gets no crops).
     jobs = [
         ClipJob(
             gt.tracker_pos,
             gt.tracker_quat,
-            sc if isinstance(model, S2Fusion) else None,
+            sc,
             told_body(assume_scale, body_scale, seed + i),
         )
         for i, (gt, sc) in enumerate(zip(moved, scenes, strict=True))

@@ -21,6 +21,7 @@ with nor on which process runs it.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import threading
 from collections import OrderedDict, deque
@@ -34,11 +35,12 @@ from torch import Tensor
 
 from model.arm_ik import align_arms
 from model.body_scale import BodyScale, StatureEstimator, to_model_space, to_world_space
-from model.config import MOTION_DIM, S2FusionConfig
+from model.config import MOTION_DIM, S2FusionConfig, SceneConfig
 from model.diffusion import Generators
 from model.foot_align import FootContact, Ground, Support, align_feet
 from model.rotations import matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
-from model.scene import Scene, crop_box_mask, crop_scene
+from model.scene import Scene, crop_box_mask
+from model.scene_crop import CropSpec, crop_seed, crop_world, encoded_points, points_to_window
 from model.signals import (
     WindowFrame,
     denormalize_rotations,
@@ -121,9 +123,11 @@ class BatchKey(NamedTuple):
 class WindowRequest:
     """One window's model inputs and what publishing needs, built by `StreamingSampler.prepare`.
 
-    features (1, N, 54); crop (1, P, 3): the scene crop in the window frame it was encoded in, and
-    crop_key naming it (equal keys: equal crops, so an encoded feature may be reused); points
-    (1, P, 3) the crop in THIS window's frame, for guidance only; known (1, N, 132) with known_mask
+    features (1, N, 54); crop_spec: the window's scene crop as a recipe (`model.scene_crop`; its
+    key names the crop: equal keys, equal crops, so an encoded feature may be reused); crop
+    (1, P, 3): that crop in the window frame it is encoded in, and points (1, P, 3) the crop in
+    THIS window's frame, for guidance only (both None when the sampler left the cutting to the
+    backend: `materialize_crop`); known (1, N, 132) with known_mask
     (1, N): the published frames to keep (all false at cold start; both None without inpainting).
     head_world (n_new, 3), wrists_world (n_new, 2, 3) and wrists_quat (n_new, 2, 4), times: the
     frames the window publishes (their trackers); first_index: the index of the first of them;
@@ -138,8 +142,8 @@ class WindowRequest:
     seed: int
     owner: int
     features: Tensor
+    crop_spec: CropSpec | None
     crop: Tensor | None
-    crop_key: tuple[int, int] | None
     points: Tensor | None
     known: Tensor | None
     known_mask: Tensor | None
@@ -157,6 +161,10 @@ class WindowRequest:
     @property
     def n_new(self) -> int:
         return len(self.head_world)
+
+    @property
+    def crop_key(self) -> str | None:
+        return None if self.crop_spec is None else self.crop_spec.key
 
 
 @dataclass(frozen=True)
@@ -180,12 +188,12 @@ class SceneFeatureCache:
 
     def __init__(self, capacity: int = 64) -> None:
         self.capacity = capacity
-        self._items: OrderedDict[tuple[int, int], Tensor] = OrderedDict()
+        self._items: OrderedDict[str, Tensor] = OrderedDict()
         self._lock = threading.Lock()
         self.hits = 0
         self.misses = 0
 
-    def get(self, key: tuple[int, int]) -> Tensor | None:
+    def get(self, key: str) -> Tensor | None:
         with self._lock:
             hit = self._items.get(key)
             if hit is not None:
@@ -195,7 +203,7 @@ class SceneFeatureCache:
                 self.misses += 1
             return hit
 
-    def put(self, key: tuple[int, int], feature: Tensor) -> None:
+    def put(self, key: str, feature: Tensor) -> None:
         with self._lock:
             self._items[key] = feature
             self._items.move_to_end(key)
@@ -203,7 +211,7 @@ class SceneFeatureCache:
                 self._items.popitem(last=False)
 
 
-_SAMPLER_IDS = itertools.count(1)  # names each sampler's crops in crop keys (process-unique)
+_SAMPLER_IDS = itertools.count(1)  # names each sampler (process-unique): only it commits
 
 
 def window_seed(session_seed: int, window_index: int) -> int:
@@ -223,9 +231,9 @@ class _SceneSubset:
 @dataclass
 class _SceneCrop:
     key: tuple[int, ...]  # the origin's cache cell (and yaw bin)
-    crop_key: tuple[int, int]  # (sampler id, crop number)
-    world_points: np.ndarray  # (P, 3) the crop, world frame at the model's body size
-    encoded_points: Tensor  # (1, P, 3) the crop in the window frame it was encoded in
+    spec: CropSpec
+    world_points: np.ndarray | None = None  # (P, 3) world frame, model size (None: not cut here)
+    encoded_points: Tensor | None = None  # (1, P, 3) in the window frame it is encoded in
 
 
 class StreamingSampler:
@@ -256,7 +264,9 @@ class StreamingSampler:
         self.seed = seed
         self._id = next(_SAMPLER_IDS)
         self._features = SceneFeatureCache(capacity=1)  # `push`'s own; the service shares one
-        self._crop_rng = np.random.default_rng(seed)
+        # Crops only for a model that reads the scene; any model's feet stand on its surfaces.
+        cropping = scene is not None and model.uses_scene
+        self.scene_hash = scene.content_hash() if cropping and scene is not None else None
         # Window heights from the scene's floor (scene.floor_anchor); world y = 0 without one.
         anchored = scene is not None and model.uses_scene and cfg.scene.floor_anchor
         self._floor = float(scene.floor_height) if scene is not None and anchored else 0.0
@@ -348,11 +358,12 @@ class StreamingSampler:
 
     # --- one window, in steps -----------------------------------------------------------------
 
-    def prepare(self) -> WindowRequest | None:
+    def prepare(self, *, cut_crop: bool = True) -> WindowRequest | None:
         """The window that publishes every pending frame, or None when none is pending.
 
         Publishes nothing: until `commit` the sampler's frames stay pending. (The scene crop is
-        chosen here, and kept while the window origin stays in one cache cell.)
+        chosen here, and kept while the window origin stays in one cache cell. cut_crop false:
+        the request carries only its recipe, for a backend that holds the scene itself.)
         """
         n_new = self.pending
         if n_new == 0:
@@ -369,15 +380,15 @@ class StreamingSampler:
                 floor=self._floor,
             )
             features = tracker_features(rot_n, pos_n, self.model.cfg.fps)[None].float()
-        crop, points = self._scene_for(pos, frame)
+        crop, points = self._scene_for(pos, frame, cut_crop)
         known, known_mask = self._known(frame) if self.inpaint else (None, None)
         return WindowRequest(
             key=self.batch_key,
             seed=window_seed(self.seed, self.frames_out),
             owner=self._id,
             features=features,
+            crop_spec=None if crop is None else crop.spec,
             crop=None if crop is None else crop.encoded_points,
-            crop_key=None if crop is None else crop.crop_key,
             points=points,
             known=known,
             known_mask=known_mask,
@@ -457,11 +468,11 @@ class StreamingSampler:
     # --- scene ---------------------------------------------------------------------------------
 
     def _scene_for(
-        self, pos: np.ndarray, frame: WindowFrame
+        self, pos: np.ndarray, frame: WindowFrame, cut: bool
     ) -> tuple[_SceneCrop | None, Tensor | None]:
-        """The window's scene crop (kept while the window origin stays in one cache cell), and
-        its points in this window's frame (1, P, 3) when guidance needs them."""
-        if self.scene is None:
+        """The window's scene crop (kept while the window origin stays in one cache cell), cut
+        here when `cut`, and its points in this window's frame (1, P, 3) for guidance."""
+        if self.scene is None or self.scene_hash is None:  # no scene, or one only for the feet
             return None, None
         cfg = self.model.cfg.scene
         scale = self.body.value
@@ -473,20 +484,30 @@ class StreamingSampler:
             key += (round(scale * 1e4),)
         crop = self._crop
         if crop is None or crop.key != key:
-            # Cropped in the world around the real heads, then sized like the trackers.
-            origin_w = to_world_space(origin, scale, self._ground)
-            world_w = self._crop_points(pos[:, 0], origin_w) + origin_w
-            world = to_model_space(world_w, scale, self._ground)
-            encoded = _points_to_window(torch.from_numpy(world), frame)[None].float()
+            # Cut in the world around the real heads, then sized like the trackers.
+            spec = CropSpec(
+                scene=self.scene_hash,
+                heads=pos[:, 0].copy(),
+                origin=to_world_space(origin, scale, self._ground),
+                seed=crop_seed(self.seed, self.scene_encodes),
+                scale=scale,
+                ground=self._ground,
+                frame=frame,
+            )
             self.scene_encodes += 1
-            crop = self._crop = _SceneCrop(key, (self._id, self.scene_encodes), world, encoded)
+            crop = self._crop = _SceneCrop(key, spec)
+        if not cut:
+            return crop, None
+        if crop.world_points is None:
+            crop.world_points = crop_world(crop.spec, self._subset_for(crop.spec), cfg)
+            crop.encoded_points = encoded_points(crop.spec, crop.world_points)
         if not self.guidance:  # only the penetration guidance reads the points
             return crop, None
-        points = _points_to_window(torch.from_numpy(crop.world_points), frame)[None]
+        points = points_to_window(torch.from_numpy(crop.world_points), frame)[None]
         return crop, points.float()
 
-    def _crop_points(self, heads: np.ndarray, origin: np.ndarray) -> np.ndarray:
-        """`crop_scene` of the scene around the window's heads (T, 3), from a kept subset.
+    def _subset_for(self, spec: CropSpec) -> np.ndarray:
+        """Scene points that give `spec` the crop of the whole scene, from a kept subset.
 
         The subset holds every scene point within PREFILTER_MARGIN of the boxes around all the
         heads, in scene order, so crop_scene finds the same points in the same order and draws
@@ -495,6 +516,7 @@ class StreamingSampler:
         """
         assert self.scene is not None
         cfg = self.model.cfg.scene
+        heads = spec.heads
         below = np.array([cfg.half_width, cfg.below, cfg.half_width], np.float32)
         above = np.array([cfg.half_width, cfg.above, cfg.half_width], np.float32)
         lo, hi = heads.min(axis=0) - below, heads.max(axis=0) + above
@@ -506,11 +528,29 @@ class StreamingSampler:
         # crop_scene reads points outside its boxes only when its boxes hold none (it then takes
         # the nearest ones): a point in the first head's box (always one of them) rules that out.
         box = crop_box_mask(sub.points, heads[0], cfg.half_width, cfg.below, cfg.above)
-        points = sub.points if box.any() else self.scene.points
-        return crop_scene(
-            points, heads, cfg.n_points, self._crop_rng, origin=origin,
-            half_width=cfg.half_width, below=cfg.below, above=cfg.above,
-        )  # fmt: skip
+        return sub.points if box.any() else self.scene.points
+
+
+def materialize_crop(
+    request: WindowRequest, scene_points: np.ndarray, cfg: SceneConfig
+) -> tuple[WindowRequest, np.ndarray]:
+    """The request with its crop cut from the scene's points (for a backend that holds the
+    scene: the sampler left only the recipe), and the crop's world points (a backend may keep
+    them for the requests that name the same crop: `materialize_cut`)."""
+    if request.crop_spec is None:
+        raise ValueError("the request has no scene crop to cut")
+    world = crop_world(request.crop_spec, scene_points, cfg)
+    return materialize_cut(request, world), world
+
+
+def materialize_cut(request: WindowRequest, world: np.ndarray) -> WindowRequest:
+    """The request with its crop filled in from the crop's world points (P, 3), model size."""
+    assert request.crop_spec is not None
+    points = None
+    if request.key.scene:  # guidance reads the crop in this window's frame
+        points = points_to_window(torch.from_numpy(world), request.frame)[None].float()
+    crop = encoded_points(request.crop_spec, world)
+    return dataclasses.replace(request, crop=crop, points=points)
 
 
 def sample_batch(
@@ -642,13 +682,6 @@ def _padding_mask(valid: list[Tensor], dev: torch.device) -> Tensor | None:
     """The batch's valid mask (B, N), or None when no window is padded (the unmasked path)."""
     stacked = torch.cat(valid)
     return None if bool(stacked.all()) else stacked.to(dev)
-
-
-def _points_to_window(world: Tensor, frame: WindowFrame) -> Tensor:
-    p = world - frame.origin.to(world)
-    if frame.yaw is not None:
-        p = p @ yaw_matrix(frame.yaw).to(world)  # row vectors: p R = (R^T p^T)^T
-    return p
 
 
 def _to_window(world_motion: Tensor, frame: WindowFrame) -> Tensor:

@@ -4,6 +4,7 @@ store, the scene store and the one model worker)."""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -15,6 +16,7 @@ from model.body_scale import BodyScale
 from model.sampler import StreamingSampler
 from service import sources as _sources  # noqa: F401  (registers replay+hid:)
 from service.backend import make_backend
+from service.backend.ray_serve import RayOptions
 from service.core.config import Settings
 from service.models import LoadedModel, ModelStore, shipped_checkpoint
 from service.outputs import OscOutput, open_outputs
@@ -31,6 +33,12 @@ log = logging.getLogger(__name__)
 # States in which a session holds no resources but its description (it stays listed until
 # deleted, but no longer takes a `max_sessions` slot or pins its scene).
 FINISHED = ("ended", "failed", "closed")
+
+
+def ray_options(settings: Settings) -> RayOptions:
+    """The `ray_*` settings (plain values: building them imports no Ray)."""
+    names = [f.name for f in dataclasses.fields(RayOptions)]
+    return RayOptions(**{name: getattr(settings, f"ray_{name}") for name in names})
 
 
 class NotFound(LookupError):
@@ -61,6 +69,10 @@ class SessionManager:
             n_points=settings.scene_points,
             max_array_bytes=settings.max_scene_array_bytes,
         )
+        # With Ray, each worker thread keeps one call in flight: at least one per replica.
+        workers = settings.model_workers
+        if settings.model_backend == "ray":
+            workers = max(workers, settings.ray_replicas)
         self.worker = ModelWorker(
             make_backend(
                 settings.model_backend,
@@ -68,10 +80,11 @@ class SessionManager:
                 threads=settings.model_threads or 1,
                 cache_dir=settings.model_cache_dir,
                 workers=settings.model_workers,
+                ray=ray_options(settings),
             ),
             max_backlog=settings.max_model_backlog,
             max_batch=settings.max_batch,
-            workers=settings.model_workers,
+            workers=workers,
             threads=settings.model_threads,
             policy=StridePolicy(
                 budget_ms=settings.latency_budget_ms, max_stride=settings.max_adaptive_stride

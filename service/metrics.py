@@ -33,6 +33,7 @@ from service import __version__
 from service.wire import PublishedFrame
 
 if TYPE_CHECKING:
+    from service.backend import ModelBackend
     from service.manager import SessionManager
     from service.session import Session
 
@@ -181,6 +182,7 @@ def drops_by_reason(session: Session) -> dict[str, int]:
     a = session.assembler.stats
     return {
         "model_backlog": session.job.stats.dropped_backlog,
+        "model_unavailable": session.job.stats.dropped_model,
         "subscriber_queue": session.hub.dropped,
         "max_rate": session.hub.rate_skipped,
         "tracking_invalid": session.frames_invalid,
@@ -243,6 +245,28 @@ def _worker_families(manager: SessionManager) -> Iterator[Metric]:
     load = GaugeMetricFamily("s2stream_model_load", "Busy share of the model workers (0 to 1)")
     load.add_metric([], w.load)
     yield from (passes, windows, busy, count, cost, load)
+    yield from _backend_families(w.backend)
+
+
+def _backend_families(backend: ModelBackend) -> Iterator[Metric]:
+    up = GaugeMetricFamily(
+        "s2stream_model_backend_up", "1 while the model backend can run windows", labels=["backend"]
+    )
+    up.add_metric([backend.name], 0.0 if backend.health() else 1.0)
+    yield up
+    stats = getattr(backend, "stats", None)  # the Ray backend counts its replicas' work
+    if stats is None:
+        return
+    retries = CounterMetricFamily(
+        "s2stream_model_retries", "Model calls retried after a fault of where they ran"
+    )
+    retries.add_metric([], stats.retries)
+    served = CounterMetricFamily(
+        "s2stream_model_replica_windows", "Windows each model replica served", labels=["replica"]
+    )
+    for replica, n in sorted(stats.replica_windows.items()):
+        served.add_metric([replica[:12]], n)
+    yield from (retries, served)
 
 
 class _SessionFamilies:

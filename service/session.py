@@ -158,12 +158,14 @@ class Session:
             make_sampler=self._make_sampler,
             deliver=self._deliver_threadsafe,
             on_error=self._error_threadsafe,
+            on_model=self._model_threadsafe,
             base_flags=int(FrameFlag.UNTRAINED) if config.model.untrained else 0,
             budget_ms=config.latency_budget_ms,
         )
         self._announced = self.job.sampler.body  # the size the hello / body events tell
         self.frames_assembled = 0
         self.frames_invalid = 0
+        self._model_down: str | None = None  # why the model backend cannot run windows now
         self.outputs: list[OscOutput] = []
         # Called on the loop with each model window's frames as they are published (metrics).
         self.on_published: Callable[[str, list[PublishedFrame]], None] | None = None
@@ -172,7 +174,7 @@ class Session:
         c = self.config
         return SessionSampler(
             c.model.model,
-            c.scene if c.model.model.uses_scene else None,
+            c.scene,  # the feet stand on it; only a model that reads it gets crops
             seed=c.seed,
             stride=c.stride,
             guidance=c.guidance,
@@ -302,6 +304,11 @@ class Session:
             if self.state != "tracking_lost":
                 self._set_state("tracking_lost", "a tracker is silent past the timeout")
             return
+        if self._model_down is not None:
+            # Windows keep being tried: the first the backend serves brings the session back
+            # (the worker restarted its stream when the model went away).
+            self.worker.submit(self.job, frame, self._app_time(frame.t_capture_ns))
+            return
         if self.state in ("tracking_lost", "degraded"):
             self.worker.reset(self.job)  # restart the stream: nothing from before the gap
         if self.state != "live":
@@ -347,6 +354,19 @@ class Session:
         rest = np.round(self.rest_positions_at(scale), 6).tolist()
         event = {"type": "body", "from_seq": frames[0].seq, **self._announced.to_json()}
         self.hub.broadcast({**event, "rest_positions": rest})
+
+    def _model_threadsafe(self, reason: str | None) -> None:
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            loop.call_soon_threadsafe(self._on_model, reason)
+
+    def _on_model(self, reason: str | None) -> None:
+        """The model backend went away (degraded, with its reason) or came back (live)."""
+        self._model_down = reason
+        if reason is not None:
+            self._set_state("degraded", f"model backend: {reason}")
+        elif self.state == "degraded" and (self.reason or "").startswith("model backend:"):
+            self._set_state("live", None)
 
     def _error_threadsafe(self, reason: str) -> None:
         loop = self._loop
@@ -474,6 +494,7 @@ class Session:
                 "model_windows": st.windows,
                 "batched_windows": st.batched_windows,
                 "dropped_backlog": st.dropped_backlog,
+                "dropped_model": st.dropped_model,
                 "dropped_subscribers": self.hub.dropped,
                 "resets": st.resets,
                 "assembler_dropped": a.duplicate + a.out_of_order + a.non_finite,

@@ -79,7 +79,7 @@ class FrameFlag(enum.IntFlag):
     CLOCK_REANCHOR = 8  # first frame after a tracker's time base restarted (reconnect, clock jump)
     ADAPTIVE_STRIDE = 16  # from a window run above the session's stride: the model fell behind
     # Reserved, not yet produced (so clients can name them before a server sends them):
-    MODEL_RESTART = 32  # the model backend restarted or retried this window on another replica
+    MODEL_RESTART = 32  # the window was retried after a fault of where it ran (a replica)
     ESTIMATED = 64  # a tracker was missing and its pose was estimated
     BLENDING = 128  # blending back to the tracked estimate after a loss
 

@@ -37,7 +37,7 @@ import torch
 
 from drivers.assembler import AssembledFrame, RoleFlag
 from model.sampler import BatchKey, PoseFrame, StreamingSampler, WindowRequest
-from service.backend import InProcessBackend, ModelBackend
+from service.backend import BackendUnavailable, InProcessBackend, ModelBackend
 from service.wire import FrameFlag, PublishedFrame
 
 log = logging.getLogger(__name__)
@@ -72,6 +72,7 @@ class JobStats:
     windows: int = 0
     batched_windows: int = 0  # windows that shared a backend call with another session's
     dropped_backlog: int = 0
+    dropped_model: int = 0  # frames whose window no backend could run
     resets: int = 0
     model_ms_last: float = 0.0
     stride_raises: int = 0
@@ -85,6 +86,9 @@ class ModelJob:
     make_sampler: Callable[[], StreamingSampler]
     deliver: Callable[[list[PublishedFrame]], None]  # called from a worker thread
     on_error: Callable[[str], None]
+    # The model backend became unavailable (its reason) or is back (None); called from a worker
+    # thread. The session waits meanwhile: its windows are dropped and its stream restarts.
+    on_model: Callable[[str | None], None] | None = None
     base_flags: int = 0
     budget_ms: float | None = None  # None: the worker's policy
     sampler: StreamingSampler = field(init=False)
@@ -99,6 +103,7 @@ class ModelJob:
     flush_requested: bool = False
     resumed: bool = False
     failed: str | None = None
+    model_down: str | None = None  # why the backend could not run its last window
     last_frame_ns: int = 0  # when the session last handed in a frame
     changed_ns: int = 0  # when the stride last changed
     calm_since_ns: int | None = None  # since when its windows stay within budget
@@ -172,6 +177,7 @@ class ModelWorker:
         (before `start`): the runtime gets built and a window's cost measured."""
         sampler = make_sampler()
         self.backend.warm_up(sampler.model)
+        self._add_scene(sampler)
         before = torch.get_num_threads()
         if self.threads is not None:
             torch.set_num_threads(self.threads)
@@ -182,7 +188,7 @@ class ModelWorker:
                 sampler.add(pos, quat)
             times_ms = []
             for _ in range(windows + 1):  # the first window pays for what is built lazily
-                request = sampler.prepare()
+                request = sampler.prepare(cut_crop=not self.backend.cuts_scene)
                 assert request is not None
                 t0 = time.thread_time_ns()
                 result = self.backend.run(sampler.model, [request])[0]
@@ -200,9 +206,14 @@ class ModelWorker:
         # The sampler needs fewer waiting frames than its window, and at least a largest stride.
         window = job.sampler.window
         job.cap = max(self.max_stride_for(job), min(self.max_backlog, window - 1))
+        self._add_scene(job.sampler)
         with self._cond:
             self._jobs.add(job)
         return job
+
+    def _add_scene(self, sampler: StreamingSampler) -> None:
+        if sampler.scene is not None and sampler.scene_hash is not None:
+            self.backend.add_scene(sampler.scene_hash, sampler.scene.points)
 
     def remove(self, job: ModelJob) -> None:
         with self._cond:
@@ -356,7 +367,7 @@ class ModelWorker:
         job.flush_requested = False
         if job.sampler.pending == 0:
             return None
-        return job.sampler.prepare()
+        return job.sampler.prepare(cut_crop=not self.backend.cuts_scene)
 
     def _run_group(self, members: list[tuple[ModelJob, WindowRequest, int]]) -> None:
         t0 = min(t for _, _, t in members)
@@ -364,6 +375,10 @@ class ModelWorker:
         cpu0 = time.thread_time_ns()
         try:
             results = self.backend.run(model, [r for _, r, _ in members])
+        except BackendUnavailable as exc:  # nothing runs the model now: wait, do not fail
+            for job, _, _ in members:
+                self._model_down(job, str(exc))
+            return
         except Exception:
             if len(members) == 1:
                 job = members[0][0]
@@ -377,12 +392,17 @@ class ModelWorker:
         if cpu_s is None:
             cpu_s = (time.thread_time_ns() - cpu0) / 1e9
         self._account(len(members), (t1 - t0) / 1e9, cpu_s)
+        restart = FrameFlag.MODEL_RESTART if self.backend.retried() else 0
         for (job, req, t_start), result in zip(members, results, strict=True):
+            if job.model_down is not None:
+                job.model_down = None
+                if job.on_model is not None:
+                    job.on_model(None)
             job.stats.windows += 1
             job.stats.batched_windows += 1 if len(members) > 1 else 0
             job.stats.model_ms_last = (t1 - t_start) / 1e6
             poses = job.sampler.commit(req, result)
-            frames = [self._frame(job, p, t_start, t1, len(poses)) for p in poses]
+            frames = [self._frame(job, p, t_start, t1, len(poses), restart) for p in poses]
             self._adapt(job, frames, t_start)
             job.deliver(frames)
 
@@ -449,9 +469,11 @@ class ModelWorker:
         job.changed_ns = t_ns
         job.calm_since_ns = None
 
-    def _frame(self, job: ModelJob, pose: PoseFrame, t0: int, t1: int, n: int) -> PublishedFrame:
+    def _frame(
+        self, job: ModelJob, pose: PoseFrame, t0: int, t1: int, n: int, extra: int
+    ) -> PublishedFrame:
         meta = job.meta.popleft()
-        flags = meta.flags
+        flags = meta.flags | extra
         if job.resumed:
             flags |= FrameFlag.RESUMED
             job.resumed = False
@@ -473,6 +495,17 @@ class ModelWorker:
             stride=n,
             body_scale=pose.body_scale,
         )
+
+    def _model_down(self, job: ModelJob, reason: str) -> None:
+        """The window's frames are lost; the stream restarts once the model answers again."""
+        job.stats.dropped_model += len(job.meta)
+        with self._cond:
+            job.meta.clear()
+            job.reset_requested = True
+        first = job.model_down is None
+        job.model_down = reason
+        if first and job.on_model is not None:
+            job.on_model(reason)
 
     def _fail(self, job: ModelJob, exc: Exception, *, log_exc: bool = False) -> None:
         job.failed = f"model failed: {exc}"

@@ -12,6 +12,8 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from model.sampler import (
     SceneFeatureCache,
     WindowModel,
@@ -26,6 +28,7 @@ log = logging.getLogger(__name__)
 
 class InProcessBackend:
     name = "inprocess"
+    cuts_scene = False
 
     def __init__(
         self,
@@ -48,6 +51,15 @@ class InProcessBackend:
 
     def compute_s(self) -> float | None:
         return None  # computed on the calling thread
+
+    def add_scene(self, key: str, points: np.ndarray) -> None:
+        pass  # requests carry their crops
+
+    def retried(self) -> bool:
+        return False
+
+    def health(self) -> str | None:
+        return None
 
     def warm_up(self, model: WindowModel) -> None:
         self._nets_for(model)

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import io
 import logging
 import multiprocessing as mp
 import queue
@@ -25,57 +24,15 @@ import time
 from collections.abc import Sequence
 from multiprocessing.connection import Connection
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch
 
 from model.sampler import WindowModel, WindowRequest, WindowResult
+from service.backend.packing import load_model, model_bytes, pack, unpack
 
 log = logging.getLogger(__name__)
-
-
-class _Array(NamedTuple):
-    """A tensor on the wire: numpy pickles about ten times faster than torch's storages."""
-
-    array: np.ndarray
-
-
-class _Data(NamedTuple):
-    cls: type
-    fields: dict[str, Any]
-
-
-def _pack(obj: Any) -> Any:
-    """Requests and results for the pipe: tensors as numpy arrays, dataclasses field by field."""
-    if isinstance(obj, torch.Tensor):
-        return _Array(obj.detach().cpu().numpy())
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        fields = {f.name: _pack(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-        return _Data(type(obj), fields)
-    if isinstance(obj, list):
-        return [_pack(x) for x in obj]
-    return obj
-
-
-def _unpack(obj: Any) -> Any:
-    if isinstance(obj, _Array):
-        return torch.from_numpy(obj.array)
-    if isinstance(obj, _Data):
-        return obj.cls(**{k: _unpack(v) for k, v in obj.fields.items()})
-    if isinstance(obj, list):
-        return [_unpack(x) for x in obj]
-    return obj
-
-
-def _model_bytes(model: WindowModel) -> bytes:
-    """The model as `torch.save` bytes. Sent as an object, torch's multiprocessing reductions would
-    move every parameter into shared memory and keep a file descriptor open per tensor for as
-    long as the model lives (hundreds per model: a long-lived service or a test run creating
-    many runs out of descriptors)."""
-    buf = io.BytesIO()
-    torch.save(model, buf)
-    return buf.getvalue()
 
 
 class _Child:
@@ -100,12 +57,12 @@ class _Child:
         """The results and the CPU seconds the child spent on them."""
         key = id(model)
         if key not in self.models:
-            self.conn.send(("model", key, _model_bytes(model)))
+            self.conn.send(("model", key, model_bytes(model)))
             self._reply()
             self.models.add(key)
-        self.conn.send(("run", key, _pack(list(requests))))
+        self.conn.send(("run", key, pack(list(requests))))
         results, cpu_s = self._reply()
-        return _unpack(results), float(cpu_s)
+        return unpack(results), float(cpu_s)
 
     def _reply(self) -> Any:
         status, value = self.conn.recv()
@@ -126,6 +83,7 @@ class ProcessBackend:
     """Up to `workers` model processes, started on first use; a call takes a free one."""
 
     name = "process"
+    cuts_scene = False
 
     def __init__(
         self,
@@ -181,6 +139,15 @@ class ProcessBackend:
         """The model process's CPU seconds for this thread's last call."""
         return getattr(self._local, "cpu_s", None)
 
+    def add_scene(self, key: str, points: np.ndarray) -> None:
+        pass  # requests carry their crops
+
+    def retried(self) -> bool:
+        return False  # a lost call fails; the next one starts another process
+
+    def health(self) -> str | None:
+        return None
+
     def warm_up(self, model: WindowModel) -> None:
         with self._lock:  # start every process now, each with the model and its runtime
             while len(self._children) < self.workers:
@@ -218,7 +185,7 @@ def _serve(conn: Connection, runtime: str, threads: int, cache_dir: Path | None)
             return
         try:
             if op == "model":
-                models[key] = torch.load(io.BytesIO(payload), weights_only=False).eval()
+                models[key] = load_model(payload)
                 backend.warm_up(models[key])
                 conn.send(("ok", None))
                 continue
@@ -226,10 +193,9 @@ def _serve(conn: Connection, runtime: str, threads: int, cache_dir: Path | None)
             # The batch key names the parent's model object; here it is this copy.
             t0 = time.thread_time()
             own = [
-                dataclasses.replace(r, key=r.key._replace(model=id(model)))
-                for r in _unpack(payload)
+                dataclasses.replace(r, key=r.key._replace(model=id(model))) for r in unpack(payload)
             ]
-            results = _pack(backend.run(model, own)) if own else []
+            results = pack(backend.run(model, own)) if own else []
             conn.send(("ok", (results, time.thread_time() - t0)))
         except Exception as exc:  # the window fails, the process stays
             conn.send(("error", f"{type(exc).__name__}: {exc}"))

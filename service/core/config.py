@@ -69,13 +69,27 @@ class Settings(BaseSettings):
     max_model_backlog: int = Field(default=40, ge=1)
     # The model backend and its runtime (docs/service.md "Model worker"): worker threads, torch
     # intra-op threads in each (None: torch's default), how the networks run (model.runtime).
-    model_backend: Literal["inprocess", "process"] = "process"
+    model_backend: Literal["inprocess", "process", "ray"] = "process"
     model_runtime: Literal["torch", "compile", "onnx", "int8"] = "onnx"
     # Exported graphs of the runtime, by weights hash: shared by every service of this user, so
     # a restart (or another data_dir) does not export again.
     model_cache_dir: Path = Field(default_factory=lambda: _cache_dir() / "s2stream" / "runtime")
     model_workers: int = Field(default=1, ge=1, le=64)
     model_threads: int | None = Field(default=1, ge=1)
+    # The Ray Serve backend (docs/ops.md "Scaling out with Ray Serve"): the cluster (None:
+    # RAY_ADDRESS, else a local Ray), the Serve application (gateways naming one share it), its
+    # replicas and what each asks of the cluster (fractional, so a replacement fits a small
+    # machine), the gateway calls a replica merges into one batch and how long it waits for them,
+    # and how long a window is retried after a replica fault before sessions are told the model
+    # is unavailable.
+    ray_address: str | None = None
+    ray_app: str = Field(default="s2stream", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    ray_replicas: int = Field(default=1, ge=1, le=1024)
+    ray_replica_cpus: float = Field(default=0.5, gt=0, le=256)
+    ray_replica_gpus: float = Field(default=0.0, ge=0, le=16)
+    ray_batch_calls: int = Field(default=1, ge=1, le=256)
+    ray_batch_wait_ms: float = Field(default=2.0, ge=0, le=1000)
+    ray_retry_s: float = Field(default=10.0, gt=0, le=600)
     # Most session windows in one backend call (1: every window on its own).
     max_batch: int = Field(default=4, ge=1)
     # Bounded latency: a session's budget (t_capture → publish) and the largest stride it may be

@@ -3,8 +3,9 @@
 Readiness is about the instance, not its devices: a session whose source is lost degrades only
 itself (its status and `s2stream_session_state`); taking the instance out of rotation would cut
 every other session's subscribers too. Not ready: still loading the model and scenes, shutting
-down, or at the session limit (each with its reason). `/readyz` needs no token, so it gives
-counts only; session ids are behind the subscribe token (`/v1/sessions`).
+down, at the session limit, or the model backend unreachable (each with its reason). `/readyz`
+needs no token, so it gives counts only; session ids are behind the subscribe token
+(`/v1/sessions`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ async def readyz(request: Request, manager: ManagerDep) -> JSONResponse:
         reasons.append("loading the model checkpoint and scenes")
     if request.app.state.streams.shutting_down:
         reasons.append("shutting down")
+    backend = manager.worker.backend.health() if manager.started else None
+    if backend is not None:
+        reasons.append(f"model backend ({manager.worker.backend.name}): {backend}")
     full = len(manager.sessions) >= manager.settings.max_sessions
     if full:
         reasons.append(f"session limit reached ({manager.settings.max_sessions})")
@@ -42,6 +46,7 @@ async def readyz(request: Request, manager: ManagerDep) -> JSONResponse:
         "ready": not reasons,
         "reasons": reasons,
         "model_loaded": manager.started,
+        "model_backend": manager.worker.backend.name,
         "scenes": [e.id for e in manager.scenes.list()],
         "accepting_sessions": manager.started and not full,
         "sessions": len(manager.sessions),

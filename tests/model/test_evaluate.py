@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from model.baseline import Baseline
-from model.checkpoint import save_checkpoint
+from model.checkpoint import load_checkpoint, save_checkpoint
 from model.config import get_config
 from model.data.readers import read_mocap
 from model.data.retarget import retarget
@@ -34,6 +34,7 @@ from tests.model.model_helpers import one_thread  # noqa: F401
 
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
 CLIP = ASSETS / "cmu" / "02_01.amc.gz"
+SHIPPED = ASSETS.parent / "checkpoints"
 
 
 @pytest.fixture(scope="module")
@@ -100,6 +101,18 @@ def test_scene_file_and_baseline(tmp_path: Path) -> None:
     base = Baseline(get_config("tiny")).eval()
     res = evaluate_file(base, CLIP, scene=room)
     assert np.isfinite(res.metrics["mpjpe_mm"]) and "penetration_pct" in res.metrics
+
+
+def test_the_baseline_stands_on_the_clips_floor_wherever_it_is() -> None:
+    """Feet are aligned to the clip's scene for every model, not to y = 0 (the CMU clip's floor
+    is not at 0, and the lifted one 0.3 m above it): the shipped baseline's published feet stay
+    out of the floor. (Aligned to y = 0 they were under it in 100 % and 58 % of the frames.)"""
+    base, _ = load_checkpoint(SHIPPED / "baseline.pt")
+    assert base.cfg.align_feet
+    for offset in (0.0, 0.3):
+        res = evaluate_file(base, CLIP, seed=1, mode="streaming", world_offset=offset)
+        assert res.metrics["gt_penetration_pct"] == 0.0
+        assert res.metrics["penetration_pct"] == 0.0, offset
 
 
 def test_cli_end_to_end(

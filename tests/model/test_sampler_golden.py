@@ -8,7 +8,10 @@ Re-recorded twice since, for intended changes of results: when the sampler began
 cold-start padding invalid to the denoiser (with the mark forced off, the new code met the old
 recording), and when each window's noise began to come from its own seed (`window_seed`, so any
 model backend draws the same noise for a window) instead of one generator per sampler (with that
-generator put back, the new code met the old recording exactly).
+generator put back, the new code met the old recording exactly), and when each scene crop's
+picks began to come from its own seed (`crop_seed`, so a crop is a function of its recipe and a
+backend holding the scene cuts the same points) instead of one generator per sampler (again,
+with that generator put back, the new code met the old recording exactly).
 
 Random weights (seed 0) are enough: every published number passes through the whole path (ring,
 normalisation, scene crop and cache, prior, denoiser, inpainting, guidance, FK), so an
@@ -22,7 +25,6 @@ Regenerate (only when a change of results is intended) with
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 from pathlib import Path
 from typing import Any
@@ -34,7 +36,9 @@ import torch
 from model.config import S2FusionConfig, get_config
 from model.s2fusion import S2Fusion
 from model.sampler import StreamingSampler, run_offline
-from model.scene import Scene, crop_scene
+from model.scene import Scene
+from model.scene_crop import CropSpec, crop_seed, crop_world
+from model.signals import WindowFrame
 
 GOLDEN = Path(__file__).parent / "golden" / "sampler_windows.npz"
 TOL = {"rot6d": 1e-4, "root": 1e-5, "joints": 1e-5}
@@ -153,14 +157,12 @@ def test_the_crop_from_the_kept_subset_is_the_crop_of_the_whole_scene() -> None:
     scene = _scene()
     sampler = StreamingSampler(model, scene, seed=5)
     cfg = model.cfg.scene
+    frame = WindowFrame(torch.zeros(3))
     pos, _ = _walking(400)  # walks 16 m: off the 9 m floor at the end (the nearest-points case)
-    for end in range(model.cfg.window, 400, 23):
+    for i, end in enumerate(range(model.cfg.window, 400, 23)):
         heads = pos[end - model.cfg.window : end, 0]
         origin = np.array([heads[0, 0], 0.0, heads[0, 2]], np.float32)
-        rng = copy.deepcopy(sampler._crop_rng)
-        want = crop_scene(
-            scene.points, heads, cfg.n_points, rng, origin=origin,
-            half_width=cfg.half_width, below=cfg.below, above=cfg.above,
-        )  # fmt: skip
-        assert np.array_equal(sampler._crop_points(heads, origin), want)
+        spec = CropSpec(scene.content_hash(), heads, origin, crop_seed(5, i), 1.0, 0.0, frame)
+        want = crop_world(spec, scene.points, cfg)
+        assert np.array_equal(crop_world(spec, sampler._subset_for(spec), cfg), want)
     assert sampler._subset is not None and len(sampler._subset.points) < len(scene.points)
