@@ -39,6 +39,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import WebSocketException
 
 from drivers.base import TRACKED_ROLES, Role, TrackerSample
+from drivers.validate import ValidatorConfig
 from replay.reader import iter_inputs
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -525,6 +526,10 @@ def _session_report(st: SessionState, soak: Soak) -> dict[str, Any]:
     mine = [f for f in soak.faults if f.session == st.index]
     flood = sum(f.detail.get("sent", 0) for f in mine if f.kind == "flood")
     malformed = sum(f.detail.get("sent", 0) for f in mine if f.kind == "malformed")
+    # A restarted clock: each tracker's validator refuses `reanchor_after` samples in a row
+    # before it re-anchors.
+    restarts = sum(1 for f in mine if f.kind == "clock_restart")
+    clock_samples = restarts * TRACKERS * ValidatorConfig().reanchor_after
     burst = int(float(soak.apps[st.index].hello.get("max_rate_hz", 0.0)) / 4)
     allowed_flood = max(0, flood - burst)
     return {
@@ -553,15 +558,17 @@ def _session_report(st: SessionState, soak: Soak) -> dict[str, Any]:
             "ingest_dropped_samples": errors,
         },
         # What the policy allows: a flood beyond the rate limit (less the bucket's quarter-second
-        # burst), every malformed message, a slow subscriber's queue overflow and backlog drops.
+        # burst), every malformed message, the samples before a restarted clock re-anchors, a
+        # slow subscriber's queue overflow and backlog drops.
         "allowed": {
             "rate_limited_flood_messages": allowed_flood,
             "malformed_messages": malformed,
+            "clock_restart_samples": clock_samples,
             "slow_subscriber_windows": len(st.slow_windows),
             "backlog": "any: the model keeps the newest windows",
         },
         "unexplained_ingest_dropped_samples": max(
-            0, ingest_dropped - TRACKERS * (allowed_flood + malformed)
+            0, ingest_dropped - TRACKERS * (allowed_flood + malformed) - clock_samples
         ),
         "server": counters,
     }

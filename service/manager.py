@@ -172,7 +172,7 @@ class SessionManager:
             for out in outputs:
                 out.close()
             raise SourceError(str(exc)) from None
-        refused = self.worker.admission(req.sampler.latency_budget_ms)
+        refused = await asyncio.to_thread(self.worker.admit, req.sampler.latency_budget_ms)
         if refused is not None:  # last: a request that is wrong anyway hears why first
             for out in outputs:
                 out.close()

@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 
 EWMA = 0.1  # weight of the newest measurement in the per-window cost and load averages
 ACTIVE_NS = 2_000_000_000  # a session that handed in a frame this recently counts as streaming
+REMEASURE_NS = 5_000_000_000  # a refusal measures again at most this often (`admit`)
 
 
 @dataclass(frozen=True)
@@ -156,6 +157,11 @@ class ModelWorker:
         self.load = 0.0  # EWMA of the busy share of the workers
         self._load_t_ns = time.monotonic_ns()
         self._load_busy_s = 0.0
+        # What the warm-up measured with, to measure again (`admit`).
+        self._warm_sampler: Callable[[], StreamingSampler] | None = None
+        self._warm_windows = 4
+        self._measured_ns = 0
+        self._remeasuring = threading.Lock()
 
     # --- lifecycle -----------------------------------------------------------------------------
 
@@ -175,9 +181,18 @@ class ModelWorker:
     def warm_up(self, make_sampler: Callable[[], StreamingSampler], windows: int = 4) -> None:
         """Run a few stride-1 windows of a standing body through the backend on this thread
         (before `start`): the runtime gets built and a window's cost measured."""
+        self._warm_sampler = make_sampler
+        self._warm_windows = windows
         sampler = make_sampler()
         self.backend.warm_up(sampler.model)
         self._add_scene(sampler)
+        self.window_ms = self._measure(sampler, windows)
+        self._measured_ns = time.monotonic_ns()
+        log.info("model warm: %.1f ms per window (%s)", self.window_ms, self.backend.name)
+
+    def _measure(self, sampler: StreamingSampler, windows: int) -> float:
+        """The median model time of `windows` stride-1 windows (after one that pays for what
+        is built lazily) of a standing body."""
         before = torch.get_num_threads()
         if self.threads is not None:
             torch.set_num_threads(self.threads)
@@ -187,7 +202,7 @@ class ModelWorker:
             for _ in range(sampler.window):
                 sampler.add(pos, quat)
             times_ms = []
-            for _ in range(windows + 1):  # the first window pays for what is built lazily
+            for _ in range(windows + 1):
                 request = sampler.prepare(cut_crop=not self.backend.cuts_scene)
                 assert request is not None
                 t0 = time.thread_time_ns()
@@ -197,10 +212,27 @@ class ModelWorker:
                 times_ms.append(1000.0 * (own_s if cpu_s is None else cpu_s))
                 sampler.commit(request, result)
                 sampler.add(pos, quat)
-            self.window_ms = float(np.median(times_ms[1:]))
+            return float(np.median(times_ms[1:]))
         finally:
             torch.set_num_threads(before)
-        log.info("model warm: %.1f ms per window (%s)", self.window_ms, self.backend.name)
+
+    def admit(self, budget_ms: float | None = None, fps: float = 30.0) -> str | None:
+        """`admission`, but a refusal that rests on the warm-up's measure alone (no window
+        served since) is checked against a fresh one first: a machine busy while the service
+        started must not refuse every session on the cost it measured then. Blocks while it
+        measures, so call it off the event loop."""
+        refused = self.admission(budget_ms, fps)
+        stale = time.monotonic_ns() - self._measured_ns > REMEASURE_NS
+        if refused is None or self.windows > 0 or self._warm_sampler is None or not stale:
+            return refused
+        with self._remeasuring:
+            if self.windows == 0 and time.monotonic_ns() - self._measured_ns > REMEASURE_NS:
+                was = self.window_ms
+                self.window_ms = self._measure(self._warm_sampler(), self._warm_windows)
+                self._measured_ns = time.monotonic_ns()
+                log.info("model re-measured: %.1f ms per window (the warm-up measured %.1f)",
+                         self.window_ms, was)  # fmt: skip
+        return self.admission(budget_ms, fps)
 
     def add(self, job: ModelJob) -> ModelJob:
         # The sampler needs fewer waiting frames than its window, and at least a largest stride.

@@ -157,6 +157,19 @@ def test_admission_refuses_what_the_model_cannot_hold() -> None:
     assert generous.admission() is None  # one window/s of ≥ 50 ms fits
 
 
+def test_a_slow_warm_up_does_not_refuse_every_session(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The warm-up ran while the machine was busy: a refusal resting on that measure alone is
+    checked against a fresh one, while a model that really is too slow stays refused."""
+    monkeypatch.setattr("service.worker.REMEASURE_NS", 0)
+    backend = DelayedBackend(delay_s=0.05)
+    worker = ModelWorker(backend, policy=StridePolicy(max_stride=1, budget_ms=5000.0))
+    worker.warm_up(lambda: StreamingSampler(MODEL, SCENE, stride=1, steps=1), windows=2)
+    assert worker.admit() is not None  # still slow when measured again
+    backend.delay_s = 0.0  # the machine has calmed down
+    assert worker.admission() is not None  # the warm-up's measure alone refuses
+    assert worker.admit() is None and worker.window_ms < 50.0
+
+
 def test_a_bad_policy_is_refused() -> None:
     with pytest.raises(ValueError, match="max_adaptive_stride"):
         ModelWorker(policy=StridePolicy(max_stride=0))
