@@ -427,13 +427,35 @@ def free_port() -> int:
 
 
 def rss_mib(pid: int) -> float | None:
+    """RSS of the server and every process under it (its model processes), in MiB."""
+    own = _own_rss_kib(pid)
+    if own is None:
+        return None
+    return (own + sum(_own_rss_kib(c) or 0 for c in _descendants(pid))) / 1024
+
+
+def _own_rss_kib(pid: int) -> int | None:
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
             if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
+                return int(line.split()[1])
     except OSError:
         return None
     return None
+
+
+def _descendants(pid: int) -> list[int]:
+    parents: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            fields = stat.read_text().rsplit(")", 1)[1].split()  # after "pid (comm)"
+            parents.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = [], [pid]
+    while todo:
+        children = parents.get(todo.pop(), [])
+        found += children
+        todo += children
+    return found
 
 
 def start_server(port: int, args: argparse.Namespace, tokens: dict[str, str], log: Path) -> Any:

@@ -24,6 +24,9 @@ class InputRecorder(Protocol):
     def write_frame(self, f: AssembledFrame) -> None: ...
 
 
+FAIR_ITEMS = 64  # items fed in a row before the pump lets other tasks run
+
+
 async def pump(
     inputs: AsyncIterable[TrackerSample | Tick],
     assembler: FrameAssembler,
@@ -33,44 +36,63 @@ async def pump(
     tick_s: float | None = 0.02,
     clock: Callable[[], int] = time.monotonic_ns,
 ) -> None:
-    """Run until `inputs` ends (or the task is cancelled)."""
-    it: AsyncIterator[TrackerSample | Tick] = aiter(inputs)
-    pending: asyncio.Future[TrackerSample | Tick] | None = None
+    """Run until `inputs` ends (or the task is cancelled).
+
+    Items are read in this task, so everything a source has queued is fed in one turn of the
+    event loop (a task per item would feed one per turn, and a busy loop would fall behind a
+    source that queues a socket's messages many at a time); the ticks come from a task beside it.
+    An item the source has handed over is always fed, even when a stop lands in between."""
+    last = [time.monotonic()]  # when the last item was fed: the ticks measure silence from it
+    ticker = None
+    failed: list[BaseException] = []
+    if tick_s is not None:
+        ticker = asyncio.create_task(_tick(tick_s, last, assembler, on_frame, recorder, clock))
+        ticker.add_done_callback(_raise_in(asyncio.current_task(), failed))
     try:
-        while True:
-            if pending is None:
-                pending = asyncio.ensure_future(anext(it))
-            done, _ = await asyncio.wait({pending}, timeout=tick_s)
-            if pending in done:
-                try:
-                    item = pending.result()
-                except StopAsyncIteration:
-                    pending = None
-                    return
-                pending = None
-            else:
-                item = Tick(clock())
+        fed = 0
+        async for item in inputs:
+            last[0] = time.monotonic()
             _feed(assembler, item, on_frame, recorder)
+            fed += 1
+            if fed % FAIR_ITEMS == 0:
+                await asyncio.sleep(0)
+    except asyncio.CancelledError:
+        if failed:  # what a tick's frame raised ends the pump as if raised here
+            raise failed[0] from None
+        raise
     finally:
-        if pending is not None:
-            await _settle(pending, assembler, on_frame, recorder)
+        if ticker is not None:
+            ticker.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await ticker
 
 
-async def _settle(
-    pending: asyncio.Future[TrackerSample | Tick],
+def _raise_in(
+    task: asyncio.Task[object] | None, failed: list[BaseException]
+) -> Callable[[asyncio.Task[None]], None]:
+    def done(ticker: asyncio.Task[None]) -> None:
+        if not ticker.cancelled() and ticker.exception() is not None and task is not None:
+            failed.append(ticker.exception())  # type: ignore[arg-type]
+            task.cancel()
+
+    return done
+
+
+async def _tick(
+    tick_s: float,
+    last: list[float],
     assembler: FrameAssembler,
     on_frame: Callable[[AssembledFrame], None],
     recorder: InputRecorder | None,
+    clock: Callable[[], int],
 ) -> None:
-    """On a stop: a sample the source already handed over was read from the device, so it is fed
-    (and recorded) like any other; a read still waiting is cancelled and waited for."""
-    if pending.done():
-        if not pending.cancelled() and pending.exception() is None:
-            _feed(assembler, pending.result(), on_frame, recorder)
-        return
-    pending.cancel()
-    with contextlib.suppress(asyncio.CancelledError, StopAsyncIteration):
-        await pending
+    """A tick each `tick_s` of silence, so frames keep coming (HELD, then LOST)."""
+    while True:
+        silent = time.monotonic() - last[0]
+        if silent >= tick_s:
+            _feed(assembler, Tick(clock()), on_frame, recorder)
+            last[0], silent = time.monotonic(), 0.0
+        await asyncio.sleep(tick_s - silent)
 
 
 def _feed(

@@ -8,6 +8,7 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from drivers.assembler import NS_PER_S, AssembledFrame, FrameAssembler, RoleFlag, Tick
 from drivers.base import TRACKED_ROLES, TrackerSample
@@ -81,3 +82,53 @@ def test_a_sample_read_when_the_pump_is_stopped_is_still_recorded(tmp_path: Path
     asyncio.run(main())
     got = read_recording(tmp_path / "stop.mcap")
     assert [s.t_host_ns for s in got.samples] == [10 * MS, 11 * MS]
+
+
+def test_what_a_source_has_queued_is_fed_in_a_few_turns_of_the_loop() -> None:
+    """A busy event loop gives each task one turn at a time: a pump that needs a turn per item
+    falls behind a source that queues a socket's messages many at a time (the ingest queue then
+    overflows). Everything queued is fed in a few turns."""
+    items = 1000
+    turns = 0
+    fed: list[int] = []
+
+    async def source() -> AsyncIterator[TrackerSample]:
+        for k in range(items):  # all queued already: nothing to wait for
+            yield TrackerSample(TRACKED_ROLES[k % 3], k * MS, np.zeros(3), np.array([0.0, 0, 0, 1]))
+
+    async def other_task() -> None:
+        nonlocal turns
+        while True:
+            turns += 1
+            await asyncio.sleep(0)
+
+    class Counting(FrameAssembler):
+        def feed(self, item: TrackerSample | Tick) -> list[AssembledFrame]:
+            if isinstance(item, TrackerSample):
+                fed.append(item.t_host_ns)
+            return super().feed(item)
+
+    async def main() -> None:
+        other = asyncio.create_task(other_task())
+        await pump(source(), Counting(), lambda f: None, tick_s=0.02)
+        other.cancel()
+
+    asyncio.run(main())
+    assert len(fed) == items
+    assert turns <= items // 64 + 4  # one turn per 64 items, not one or two per item
+
+
+def test_a_failure_while_ticking_ends_the_pump_with_that_error() -> None:
+    t0 = 30 * NS_PER_S // 30
+
+    def on_frame(f: AssembledFrame) -> None:
+        raise RuntimeError("publishing broke")
+
+    async def source() -> AsyncIterator[TrackerSample]:
+        for r in TRACKED_ROLES:
+            yield TrackerSample(r, t0 - MS, np.zeros(3), np.array([0.0, 0, 0, 1]))
+        await asyncio.Event().wait()  # silence: only a tick can emit the frame
+
+    now = iter([t0 + 120 * MS] * 1000)
+    with pytest.raises(RuntimeError, match="publishing broke"):
+        asyncio.run(pump(source(), FrameAssembler(), on_frame, tick_s=0.001, clock=lambda: next(now)))
