@@ -576,6 +576,10 @@ def _session_report(st: SessionState, soak: Soak) -> dict[str, Any]:
             "dropped_backlog": frames.get("dropped_backlog"),
             "dropped_subscribers": frames.get("dropped_subscribers"),
             "assembler_dropped": frames.get("assembler_dropped"),
+            # Frames assembled while a tracker was silent past `lost_ms` (not published; the
+            # stream restarts after each such spell) and those restarts.
+            "tracking_lost_frames": frames.get("invalid"),
+            "stream_resets": frames.get("resets"),
             "ingest_rate_dropped_messages": source.get("rate_dropped"),
             "ingest_dropped_samples": errors,
         },

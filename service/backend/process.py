@@ -31,6 +31,7 @@ import torch
 
 from model.sampler import WindowModel, WindowRequest, WindowResult
 from service.backend.packing import load_model, model_bytes, pack, unpack
+from service.heap import freeze_long_lived
 
 log = logging.getLogger(__name__)
 
@@ -187,6 +188,7 @@ def _serve(conn: Connection, runtime: str, threads: int, cache_dir: Path | None)
             if op == "model":
                 models[key] = load_model(payload)
                 backend.warm_up(models[key])
+                freeze_long_lived()
                 conn.send(("ok", None))
                 continue
             model = models[key]

@@ -30,6 +30,7 @@ from ray import serve
 from model.sampler import WindowModel, WindowRequest, materialize_crop, materialize_cut
 from service.backend.inprocess import InProcessBackend
 from service.backend.packing import load_model, pack, unpack
+from service.heap import freeze_long_lived
 
 MODELS_KEPT = 4
 SCENES_KEPT = 8
@@ -139,6 +140,7 @@ class WindowReplica:
         model = self.models.take(call.model)
         if model is None:
             model = self.models.keep(call.model, load_model(ray.get(call.model_ref[0])))
+            freeze_long_lived()
         requests = []
         for r in unpack(call.requests):
             r = dataclasses.replace(r, key=r.key._replace(model=id(model)))
