@@ -336,7 +336,7 @@ def realtime() -> S2FusionConfig:
         scene=SceneConfig(out_dim=128, n_points=1024),
         # One step from the prior's own sample (x_40 := x̃, not noised again), fused with the
         # denoiser's estimate: trained on two CPU cores, the denoiser ignores x_t, and noising
-        # the prior's sample first only destroyed its information (bench/denoiser_probe.py).
+        # the prior's sample first only destroyed its information (research/denoiser_probe.py).
         # σ_40 ≈ 0.075 is the prior's rms rot6d error on validation windows, 0.09 the denoiser's.
         diffusion=DiffusionConfig(steps=1, t_start=40, noise_init=False, fusion_sigma=0.09),
         # 4 layers: 0.82 M parameters, close to the denoiser's 0.88 M (a fair comparison).

@@ -3,10 +3,11 @@ MPJPE (mm) of the frames published from cold-start windows (the first N − 1 fr
 whose window is padded by repeating the first frame) and of the frames published from full
 windows (the steady state of a running session).
 
-    .venv/bin/python -m bench.cold_start_split CHECKPOINT [CHECKPOINT ...] [--clips 16]
+    .venv/bin/python -m research.cold_start_split CHECKPOINT [CHECKPOINT ...] [--clips 16] \
+        --data ../shared/data/mocap/bandai-namco-1 ../shared/data/mocap/bandai-namco-2
 
 Prints one JSON object. The clips are a seeded draw from the validation clips recorded in the
-first checkpoint; needs ../shared/data (the Bandai corpus).
+first checkpoint, read from the Bandai folders given with --data.
 """
 
 from __future__ import annotations
@@ -19,12 +20,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.eval_report import val_files
 from model.checkpoint import load_checkpoint
 from model.eval_batch import InferenceSettings, apply
-from model.evaluate import GroundTruth, evaluate_clips, load_ground_truth
+from model.evaluate import GroundTruth, evaluate_clips, load_ground_truth, val_files
 
-BANDAI = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap"
 SERVICE = InferenceSettings(stride=1, steps=1, guidance=False)
 
 
@@ -51,12 +50,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("checkpoints", nargs="+", type=Path)
     p.add_argument("--clips", type=int, default=16, help="validation clips drawn (seed 4)")
+    p.add_argument(
+        "--data", type=Path, nargs="+", required=True,
+        help="the Bandai corpus folders the checkpoint was trained on (bandai-namco-1 and -2)",
+    )  # fmt: skip
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     first, meta = load_checkpoint(args.checkpoints[0])
-    files = val_files(
-        [BANDAI / "bandai-namco-1", BANDAI / "bandai-namco-2"], meta["data"]["val_clips"]
-    )
+    files = val_files(args.data, meta["data"]["val_clips"])
     pick = np.random.default_rng(4).choice(len(files), min(args.clips, len(files)), replace=False)
     clips = [load_ground_truth(files[i], 30.0, None) for i in pick]
     window = first.cfg.window

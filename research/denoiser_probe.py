@@ -12,7 +12,7 @@ and on its last frame, the one streaming publishes) of:
 - the whole sampler at the checkpoint's own settings (guidance off);
 - the baseline regressor, when given.
 
-    .venv/bin/python -m bench.denoiser_probe --checkpoint checkpoints/s2fusion.pt \
+    .venv/bin/python -m research.denoiser_probe --checkpoint checkpoints/s2fusion.pt \
         --baseline checkpoints/baseline.pt \
         --data ../shared/data/mocap/bandai-namco-1 ../shared/data/mocap/bandai-namco-2
 
@@ -30,10 +30,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from bench.probe_inputs import add_arguments, load_inputs
 from model.baseline import Baseline
 from model.dataset import WindowDataset
 from model.s2fusion import S2Fusion, _fk_positions
+from research.probe_inputs import add_arguments, load_inputs
 
 
 def _errors(model: S2Fusion, motion: Tensor, target: Tensor) -> dict[str, float]:

@@ -1,4 +1,4 @@
-"""bench/cold_start_split.py: the cold-start and full-window frames partition a stream."""
+"""research/cold_start_split.py: the cold-start and full-window frames partition a stream."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.cold_start_split import SERVICE, split_errors
 from model.checkpoint import load_checkpoint, save_checkpoint
 from model.config import tiny
 from model.eval_batch import apply
 from model.evaluate import evaluate_clips, load_ground_truth
 from model.s2fusion import S2Fusion
+from research.cold_start_split import SERVICE, split_errors
 from tests.model.model_helpers import CMU, one_thread  # noqa: F401
 
 

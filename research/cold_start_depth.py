@@ -10,7 +10,7 @@ each k, the FK joint error (MPJPE and lower-body PE, mm, head-relative) of the w
   what a better prior could give the denoiser at most), when a baseline is given;
 - the prior alone (z = 0) and the baseline regressor, when given.
 
-    .venv/bin/python -m bench.cold_start_depth --checkpoint checkpoints/s2fusion.pt \
+    .venv/bin/python -m research.cold_start_depth --checkpoint checkpoints/s2fusion.pt \
         --baseline checkpoints/baseline.pt \
         --data ../shared/data/mocap/bandai-namco-1 ../shared/data/mocap/bandai-namco-2
 
@@ -28,12 +28,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from bench.probe_inputs import add_arguments, load_inputs
 from model.baseline import Baseline
 from model.batch import Batch
 from model.dataset import WindowDataset
 from model.metrics import LOWER_JOINTS
 from model.s2fusion import S2Fusion, _fk_positions
+from research.probe_inputs import add_arguments, load_inputs
 
 Errors = dict[str, float]
 

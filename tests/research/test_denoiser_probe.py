@@ -1,4 +1,4 @@
-"""bench/denoiser_probe.py on a tiny model: its rows, and that it tells a denoiser that uses x_t
+"""research/denoiser_probe.py on a tiny model: its rows, and that it tells a denoiser that uses x_t
 (a copying one) from one that ignores it (an untrained network fed the same condition)."""
 
 from __future__ import annotations
@@ -6,11 +6,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from bench.denoiser_probe import probe
 from model.baseline import Baseline
 from model.config import get_config
 from model.dataset import WindowDataset
 from model.s2fusion import S2Fusion
+from research.denoiser_probe import probe
 from tests.model.model_helpers import one_thread, three_walk_clips  # noqa: F401
 
 

@@ -1,4 +1,4 @@
-"""bench/cold_start_depth.py on a tiny model: each k pads the window as the streaming sampler
+"""research/cold_start_depth.py on a tiny model: each k pads the window as the streaming sampler
 does and hands the sampler that padding as its mask; the x_t swap is undone afterwards."""
 
 from __future__ import annotations
@@ -9,11 +9,11 @@ import pytest
 import torch
 from torch import Tensor
 
-from bench.cold_start_depth import depth_rows
 from model.baseline import Baseline
 from model.config import get_config
 from model.dataset import WindowDataset
 from model.s2fusion import S2Fusion
+from research.cold_start_depth import depth_rows
 from tests.model.model_helpers import one_thread, three_walk_clips  # noqa: F401
 
 
