@@ -18,11 +18,12 @@ from service import sources as _sources  # noqa: F401  (registers replay+hid:)
 from service.backend import make_backend
 from service.backend.ray_serve import RayOptions
 from service.core.config import Settings
+from service.heap import freeze_long_lived
 from service.models import LoadedModel, ModelStore, shipped_checkpoint
 from service.outputs import OscOutput, open_outputs
 from service.paths import confine, source_file
 from service.scenes import SceneEntry, SceneStore, flat_floor, is_file_ref
-from service.schemas import OutputSpec, SessionCreate
+from service.schemas import OutputSpec, SessionCreate, SessionState
 from service.session import RecordingInfo, Session, SessionConfig, recording_file_name
 from service.wire import PublishedFrame
 from service.worker import ModelWorker, StridePolicy
@@ -32,7 +33,7 @@ log = logging.getLogger(__name__)
 
 # States in which a session holds no resources but its description (it stays listed until
 # deleted, but no longer takes a `max_sessions` slot or pins its scene).
-FINISHED = ("ended", "failed", "closed")
+FINISHED = frozenset({SessionState.ENDED, SessionState.FAILED, SessionState.CLOSED})
 
 
 def ray_options(settings: Settings) -> RayOptions:
@@ -107,6 +108,7 @@ class SessionManager:
         default = await asyncio.to_thread(self.models.default)
         await asyncio.to_thread(self.scenes.builtin)
         await asyncio.to_thread(self._warm_up, default)
+        freeze_long_lived()
         self.worker.start()
         self.started = True
 

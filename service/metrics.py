@@ -21,7 +21,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Iterable, Iterator
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from prometheus_client import CollectorRegistry, Counter, Histogram
@@ -30,6 +30,8 @@ from prometheus_client.registry import Collector
 
 from drivers.ingest import ingest_status
 from service import __version__
+from service.responses import SessionStatsRow, StageLatency, StatsView, WorkerStats
+from service.schemas import SessionState
 from service.wire import PublishedFrame
 
 if TYPE_CHECKING:
@@ -40,7 +42,6 @@ if TYPE_CHECKING:
 STAGES = ("capture_to_assembled", "assembled_to_model_start", "model_start_to_model_end")
 SEND_STAGE = "model_end_to_publish"
 ALL_STAGES = (*STAGES, SEND_STAGE, "end_to_end")
-SESSION_STATES = ("starting", "live", "degraded", "tracking_lost", "ended", "failed", "closed")
 # Seconds: fine steps where a 30 Hz stream lives (a few ms to a few hundred), coarse beyond.
 LATENCY_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.033, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3,
                    0.5, 0.75, 1.0, 2.0, 5.0)  # fmt: skip
@@ -217,7 +218,7 @@ def _build_info(manager: SessionManager) -> Iterator[Metric]:
     config, name, untrained = "none", "none", 0.0
     if manager.started:
         d = manager.models.default().describe()
-        config, name, untrained = str(d["config"]), str(d["name"]), float(d["untrained"])
+        config, name, untrained = d.config, d.name, float(d.untrained)
     info.add_metric([__version__, config, name], 1.0)
     yield info
     ready = GaugeMetricFamily("s2stream_ready", "1 once the model and scenes are loaded")
@@ -357,8 +358,8 @@ class _SessionFamilies:
         self.connected.add_metric(sl, 1.0 if st.connected else 0.0)
         self.ring.add_metric(sl, s.ring.fill)
         self.subs.add_metric(sl, s.hub.subscribers)
-        for state in SESSION_STATES:
-            self.state.add_metric([*sl, state], 1.0 if s.state == state else 0.0)
+        for state in SessionState:
+            self.state.add_metric([*sl, state.value], 1.0 if s.state is state else 0.0)
         self.stride.add_metric(sl, s.job.stride)
         for out in s.outputs:
             ol = [*sl, out.kind, out.destination]
@@ -389,47 +390,46 @@ class _SessionFamilies:
         )
 
 
-def session_stats(metrics: Metrics, manager: SessionManager) -> dict[str, Any]:
+def session_stats(metrics: Metrics, manager: SessionManager) -> StatsView:
     """What the dashboard shows: rolling latency, and a row per session."""
     now = time.monotonic_ns()
     metrics.rate.forget(manager.sessions)
-    rows = []
-    for s in manager.sessions.values():
-        st = s.source.status
-        rows.append(
-            {
-                "id": s.id,
-                "name": s.config.name,
-                "source": s.config.source_url,
-                "state": s.state,
-                "reason": s.reason,
-                "fps": metrics.rate.fps(s.id, now),
-                "published": s.hub.published,
-                "stride": s.job.stride,
-                "stride_requested": s.job.base_stride,
-                "drops": drops_by_reason(s),
-                "subscribers": s.hub.subscribers,
-                "connected": st.connected,
-                "samples": st.samples,
-                "errors": {k.value: v for k, v in st.errors.items()},
-                "reconnects": st.reconnects,
-                "last_error": st.last_error,
-                "ring_fill": round(s.ring.fill, 3),
-                "scene": s.config.scene_id,
-                "untrained": s.config.model.untrained,
-            }
-        )
     w = manager.worker
-    return {
-        "monotonic_ns": now,
-        "window_s": WINDOW_S,
-        "latency_ms": metrics.rolling.summary(now),
-        "sessions": rows,
-        "worker": {
-            "forward_passes": w.batches,
-            "windows": w.windows,
-            "busy_s": round(w.busy_s, 3),
-            "window_ms": round(w.window_ms, 2),
-            "load": round(w.load, 3),
-        },
-    }
+    return StatsView(
+        monotonic_ns=now,
+        window_s=WINDOW_S,
+        latency_ms=StageLatency.model_validate(metrics.rolling.summary(now)),
+        sessions=[_stats_row(metrics, s, now) for s in manager.sessions.values()],
+        worker=WorkerStats(
+            forward_passes=w.batches,
+            windows=w.windows,
+            busy_s=round(w.busy_s, 3),
+            window_ms=round(w.window_ms, 2),
+            load=round(w.load, 3),
+        ),
+    )
+
+
+def _stats_row(metrics: Metrics, s: Session, now_ns: int) -> SessionStatsRow:
+    st = s.source.status
+    return SessionStatsRow(
+        id=s.id,
+        name=s.config.name,
+        source=s.config.source_url,
+        state=s.state,
+        reason=s.reason,
+        fps=metrics.rate.fps(s.id, now_ns),
+        published=s.hub.published,
+        stride=s.job.stride,
+        stride_requested=s.job.base_stride,
+        drops=drops_by_reason(s),
+        subscribers=s.hub.subscribers,
+        connected=st.connected,
+        samples=st.samples,
+        errors={k.value: v for k, v in st.errors.items()},
+        reconnects=st.reconnects,
+        last_error=st.last_error,
+        ring_fill=round(s.ring.fill, 3),
+        scene=s.config.scene_id,
+        untrained=s.config.model.untrained,
+    )

@@ -20,6 +20,7 @@ from model.config import get_config
 from model.s2fusion import S2Fusion
 from model.sampler import WindowModel
 from model.skeleton import NUM_JOINTS, PARENTS
+from service.responses import ModelInfo
 
 log = logging.getLogger(__name__)
 
@@ -44,18 +45,18 @@ class LoadedModel:
             rest[j] = off[j] + (rest[PARENTS[j]] if PARENTS[j] >= 0 else 0.0)
         return rest
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> ModelInfo:
         cfg = self.model.cfg
-        return {
-            "name": Path(self.name).name,  # the file, not where it lies on the server
-            "sha256": self.sha256,
-            "untrained": self.untrained,
-            "config": cfg.name,
-            "window": cfg.window,
-            "stride": cfg.stride,
-            "steps": cfg.diffusion.steps,
-            "uses_scene": self.model.uses_scene,
-        }
+        return ModelInfo(
+            name=Path(self.name).name,  # the file, not where it lies on the server
+            sha256=self.sha256,
+            untrained=self.untrained,
+            config=cfg.name,
+            window=cfg.window,
+            stride=cfg.stride,
+            steps=cfg.diffusion.steps,
+            uses_scene=self.model.uses_scene,
+        )
 
 
 SHIPPED_NAME = "s2fusion.pt"  # the model card's model; baseline.pt beside it is for the report

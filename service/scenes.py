@@ -19,11 +19,11 @@ import uuid
 import zipfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from model.scene import MESH_SUFFIXES, POINT_SUFFIXES, Scene, UpAxis, load_scene
+from service.responses import SceneInfo
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
 BUILTIN_ROOM = ASSETS / "habitat" / "simple_room.glb"
@@ -49,20 +49,20 @@ class SceneEntry:
     def __post_init__(self) -> None:
         self.sha256 = self.scene.content_hash()  # once: hashing every point is not free
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> SceneInfo:
         b = self.scene.bounds
-        return {
-            "id": self.id,
-            "name": self.scene.name,
-            "source": self.source,
-            "up_axis": self.up_axis,
-            "unit_scale": self.unit_scale,
-            "points": len(self.scene.points),
-            "has_mesh": self.scene.mesh is not None,
-            "floor_height": round(float(self.scene.floor_height), 4),
-            "bounds": np.round(b, 4).tolist(),
-            "sha256": self.sha256,
-        }
+        return SceneInfo(
+            id=self.id,
+            name=self.scene.name,
+            source=self.source,
+            up_axis=self.up_axis,
+            unit_scale=self.unit_scale,
+            points=len(self.scene.points),
+            has_mesh=self.scene.mesh is not None,
+            floor_height=round(float(self.scene.floor_height), 4),
+            bounds=np.round(b, 4).tolist(),
+            sha256=self.sha256,
+        )
 
 
 def flat_floor(size_m: float = 8.0, step_m: float = 0.05) -> Scene:

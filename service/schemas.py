@@ -1,10 +1,25 @@
-"""Request bodies of the REST API (pydantic: a bad field is a 422 naming it)."""
+"""Request bodies of the REST API (pydantic: a bad field is a 422 naming it) and the session
+states (here, beside the pydantic models, so the responses can use them without importing the
+session and everything it runs)."""
 
 from __future__ import annotations
 
+import enum
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class SessionState(enum.StrEnum):
+    """A session's state; the values are the wire's (status objects, events, metrics labels)."""
+
+    STARTING = "starting"
+    LIVE = "live"
+    DEGRADED = "degraded"  # the source is disconnected (it reconnects) or the model backend away
+    TRACKING_LOST = "tracking_lost"  # a tracker is silent past the timeout: nothing is published
+    ENDED = "ended"  # a finite source (a replay) is exhausted
+    FAILED = "failed"  # an error that cannot recover
+    CLOSED = "closed"  # deleted, or the server shut down
 
 
 class SamplerOptions(BaseModel):

@@ -44,6 +44,17 @@ from service.hub import Hub
 from service.logging import session_context
 from service.models import LoadedModel
 from service.outputs import OscOutput
+from service.responses import (
+    BodyInfo,
+    CalibrationInfo,
+    FrameCounters,
+    RecordingStatus,
+    SamplerStatus,
+    SessionStatus,
+    SourceStatus,
+    SubscriberStats,
+)
+from service.schemas import SessionState
 from service.wire import FrameFlag, PublishedFrame
 from service.worker import ModelJob, ModelWorker
 
@@ -81,15 +92,15 @@ class RecordingInfo:
     recorder: Recorder
     started_ns: int = field(default_factory=time.monotonic_ns)
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> RecordingStatus:
         st = self.recorder.status
-        return {
-            "name": self.name,
-            "state": st.state.value,
-            "messages": st.messages,
-            "error": st.error,
-            "bytes": self.path.stat().st_size if self.path.exists() else 0,
-        }
+        return RecordingStatus(
+            name=self.name,
+            state=st.state.value,
+            messages=st.messages,
+            error=st.error,
+            bytes=self.path.stat().st_size if self.path.exists() else 0,
+        )
 
 
 class _RecorderSlot:
@@ -127,7 +138,7 @@ class Session:
         self.worker = worker
         self.recordings_dir = recordings_dir
         self.created_ns = time.monotonic_ns()
-        self.state = "starting"
+        self.state = SessionState.STARTING
         self.reason: str | None = None
         cfg = config.model.model.cfg
         self.assembler = FrameAssembler(
@@ -236,12 +247,12 @@ class Session:
                 tick_s=None if replay_recorded else self.config.tick_ms / 1000,
             )
             self.worker.flush(self.job)
-            self._set_state("ended", "the source has no more samples")
+            self._set_state(SessionState.ENDED, "the source has no more samples")
         except asyncio.CancelledError:
             raise
         except Exception as exc:  # the session fails alone; the service and others go on
             log.exception("session %s failed", self.id, extra={"session_id": self.id})
-            self._set_state("failed", f"{type(exc).__name__}: {exc}")
+            self._set_state(SessionState.FAILED, f"{type(exc).__name__}: {exc}")
 
     async def _open_with_retry(self) -> None:
         delay = 0.1
@@ -250,7 +261,7 @@ class Session:
                 await self.source.open()
                 return
             except OSError as exc:
-                self._set_state("degraded", f"cannot open source: {exc}")
+                self._set_state(SessionState.DEGRADED, f"cannot open source: {exc}")
                 await asyncio.sleep(delay)
                 delay = min(delay * 2, 5.0)
 
@@ -286,7 +297,7 @@ class Session:
             await self.source.close()
         self.stop_recording()
         self.set_outputs([])
-        self._set_state("closed", reason)
+        self._set_state(SessionState.CLOSED, reason)
         self.hub.close()
 
     # --- frames ---------------------------------------------------------------------------------
@@ -298,21 +309,23 @@ class Session:
         if not self.source.status.connected:
             # Nothing is published while the source is gone (not even held frames): the stream
             # restarts fresh once it is back.
-            self._set_state("degraded", self.source.status.last_error or "source disconnected")
+            self._set_state(
+                SessionState.DEGRADED, self.source.status.last_error or "source disconnected"
+            )
             return
         if not frame.valid:
-            if self.state != "tracking_lost":
-                self._set_state("tracking_lost", "a tracker is silent past the timeout")
+            if self.state is not SessionState.TRACKING_LOST:
+                self._set_state(SessionState.TRACKING_LOST, "a tracker is silent past the timeout")
             return
         if self._model_down is not None:
             # Windows keep being tried: the first the backend serves brings the session back
             # (the worker restarted its stream when the model went away).
             self.worker.submit(self.job, frame, self._app_time(frame.t_capture_ns))
             return
-        if self.state in ("tracking_lost", "degraded"):
+        if self.state in (SessionState.TRACKING_LOST, SessionState.DEGRADED):
             self.worker.reset(self.job)  # restart the stream: nothing from before the gap
-        if self.state != "live":
-            self._set_state("live", None)
+        if self.state is not SessionState.LIVE:
+            self._set_state(SessionState.LIVE, None)
         self.worker.submit(self.job, frame, self._app_time(frame.t_capture_ns))
 
     def _app_time(self, t_capture_ns: int) -> int | None:
@@ -363,20 +376,22 @@ class Session:
     def _on_model(self, reason: str | None) -> None:
         """The model backend went away (degraded, with its reason) or came back (live)."""
         self._model_down = reason
+        backend_was_down = (self.reason or "").startswith("model backend:")
         if reason is not None:
-            self._set_state("degraded", f"model backend: {reason}")
-        elif self.state == "degraded" and (self.reason or "").startswith("model backend:"):
-            self._set_state("live", None)
+            self._set_state(SessionState.DEGRADED, f"model backend: {reason}")
+        elif self.state is SessionState.DEGRADED and backend_was_down:
+            self._set_state(SessionState.LIVE, None)
 
     def _error_threadsafe(self, reason: str) -> None:
         loop = self._loop
         if loop is not None and not loop.is_closed():
-            loop.call_soon_threadsafe(self._set_state, "failed", reason)
+            loop.call_soon_threadsafe(self._set_state, SessionState.FAILED, reason)
 
-    def _set_state(self, state: str, reason: str | None) -> None:
+    def _set_state(self, state: SessionState, reason: str | None) -> None:
         if state == self.state and reason == self.reason:
             return
-        if self.state in ("closed", "failed") and state != "closed":
+        final = self.state in (SessionState.CLOSED, SessionState.FAILED)
+        if final and state is not SessionState.CLOSED:  # only a close follows a failure
             return
         self.state, self.reason = state, reason
         log.info(
@@ -417,7 +432,10 @@ class Session:
         meta = sc.SessionMeta(
             software_version=__version__,
             source_url=self.config.source_url,
-            config={"model": self.config.model.describe(), "scene": self.config.scene_id},
+            config={
+                "model": self.config.model.describe().model_dump(),
+                "scene": self.config.scene_id,
+            },
             calibration=self.calibration.to_json() if self.calibration else None,
             scene_hash=self.config.scene_hash,
             checkpoint_hash=self.config.model.sha256,
@@ -444,7 +462,7 @@ class Session:
             self._slot.current = None
             self.recording = None
             self.hub.broadcast(
-                {"type": "status", "state": self.state, "recording": info.describe()}
+                {"type": "status", "state": self.state, "recording": info.describe().model_dump()}
             )
 
     # --- outputs --------------------------------------------------------------------------------
@@ -459,59 +477,69 @@ class Session:
 
     # --- view -----------------------------------------------------------------------------------
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> SessionStatus:
         self.recording_check()
+        cal = self.calibration
+        return SessionStatus(
+            id=self.id,
+            name=self.config.name,
+            state=self.state,
+            reason=self.reason,
+            source=SourceStatus.model_validate(
+                {
+                    "url": self.config.source_url,
+                    **self.source.status.as_dict(),
+                    **ingest_status(self.source),
+                }
+            ),
+            scene=self.config.scene_id,
+            model=self.config.model.describe(),
+            untrained=self.config.model.untrained,
+            sampler=self._sampler_status(),
+            frames=self._frame_counters(),
+            subscribers=self.hub.subscribers,
+            subscriber_stats=[SubscriberStats(**d) for d in self.hub.describe_subscribers()],
+            finished_subscribers=[SubscriberStats(**d) for d in self.hub.finished],
+            calibration=CalibrationInfo.model_validate(cal.to_json()) if cal else None,
+            body=BodyInfo.model_validate(self.body.to_json()),
+            recording=self.recording.describe() if self.recording else None,
+            outputs=[out.describe() for out in self.outputs],
+        )
+
+    def _sampler_status(self) -> SamplerStatus:
+        st = self.job.stats
+        return SamplerStatus(
+            steps=self.config.steps,
+            stride=self.job.base_stride,
+            stride_effective=self.job.stride,
+            max_adaptive_stride=self.worker.max_stride_for(self.job),
+            latency_budget_ms=self.worker.budget_ms(self.job),
+            stride_raises=st.stride_raises,
+            stride_falls=st.stride_falls,
+            guidance=self.config.guidance,
+        )
+
+    def _frame_counters(self) -> FrameCounters:
         st = self.job.stats
         a = self.assembler.stats
-        return {
-            "id": self.id,
-            "name": self.config.name,
-            "state": self.state,
-            "reason": self.reason,
-            "source": {
-                "url": self.config.source_url,
-                **self.source.status.as_dict(),
-                **ingest_status(self.source),
-            },
-            "scene": self.config.scene_id,
-            "model": self.config.model.describe(),
-            "untrained": self.config.model.untrained,
-            "sampler": {
-                "steps": self.config.steps,
-                "stride": self.job.base_stride,
-                "stride_effective": self.job.stride,
-                "max_adaptive_stride": self.worker.max_stride_for(self.job),
-                "latency_budget_ms": self.worker.budget_ms(self.job),
-                "stride_raises": st.stride_raises,
-                "stride_falls": st.stride_falls,
-                "guidance": self.config.guidance,
-            },
-            "frames": {
-                "assembled": self.frames_assembled,
-                "invalid": self.frames_invalid,
-                "published": self.hub.published,
-                "last_seq": self.hub.last_seq,
-                "model_windows": st.windows,
-                "batched_windows": st.batched_windows,
-                "dropped_backlog": st.dropped_backlog,
-                "dropped_model": st.dropped_model,
-                "dropped_subscribers": self.hub.dropped,
-                "resets": st.resets,
-                "assembler_dropped": a.duplicate + a.out_of_order + a.non_finite,
-                "assembler_skipped": a.skipped_frames,
-                "held": {role.name.lower(): n for role, n in a.held.items()},
-                "lost": {role.name.lower(): n for role, n in a.lost.items()},
-                "clock_reanchors": a.clock_reanchors,
-                "ring_fill": round(self.ring.fill, 3),
-            },
-            "subscribers": self.hub.subscribers,
-            "subscriber_stats": self.hub.describe_subscribers(),
-            "finished_subscribers": list(self.hub.finished),
-            "calibration": self.calibration.to_json() if self.calibration else None,
-            "body": self.body.to_json(),
-            "recording": self.recording.describe() if self.recording else None,
-            "outputs": [out.describe() for out in self.outputs],
-        }
+        return FrameCounters(
+            assembled=self.frames_assembled,
+            invalid=self.frames_invalid,
+            published=self.hub.published,
+            last_seq=self.hub.last_seq,
+            model_windows=st.windows,
+            batched_windows=st.batched_windows,
+            dropped_backlog=st.dropped_backlog,
+            dropped_model=st.dropped_model,
+            dropped_subscribers=self.hub.dropped,
+            resets=st.resets,
+            assembler_dropped=a.duplicate + a.out_of_order + a.non_finite,
+            assembler_skipped=a.skipped_frames,
+            held={role.name.lower(): n for role, n in a.held.items()},
+            lost={role.name.lower(): n for role, n in a.lost.items()},
+            clock_reanchors=a.clock_reanchors,
+            ring_fill=round(self.ring.fill, 3),
+        )
 
 
 def recording_file_name(session: Session, name: str | None) -> str:

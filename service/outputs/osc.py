@@ -15,6 +15,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from service.responses import OutputStatus
 from service.schemas import OutputSpec
 from service.wire import PublishedFrame
 
@@ -139,15 +140,15 @@ class OscOutput(ABC):
             return "failing"
         return "sending" if self.stats.frames_sent else "waiting"
 
-    def describe(self) -> dict[str, Any]:
-        return {
-            **self.spec.model_dump(exclude_none=True),
-            "state": self.state,
-            "frames_sent": self.stats.frames_sent,
-            "frames_skipped_rate": self.stats.frames_skipped_rate,
-            "send_errors": self.stats.send_errors,
-            "last_error": self.stats.last_error,
-        }
+    def describe(self) -> OutputStatus:
+        return OutputStatus(
+            **self.spec.model_dump(exclude_none=True),  # vmc: no points (left unset: absent)
+            state=self.state,
+            frames_sent=self.stats.frames_sent,
+            frames_skipped_rate=self.stats.frames_skipped_rate,
+            send_errors=self.stats.send_errors,
+            last_error=self.stats.last_error,
+        )
 
     def close(self) -> None:
         self._sock.close()

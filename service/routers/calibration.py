@@ -2,19 +2,18 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter
 
 from drivers.calibration import Calibration
 from service.deps import AdminAuth, SessionDep, SubscribeAuth
+from service.responses import CalibrationInfo
 from service.schemas import CalibrationRequest
 
 router = APIRouter(prefix="/v1/sessions/{session_id}/calibration", tags=["calibration"])
 
 
-@router.post("", dependencies=[AdminAuth])
-async def calibrate(session: SessionDep, body: CalibrationRequest) -> dict[str, Any]:
+@router.post("", dependencies=[AdminAuth], response_model=CalibrationInfo)
+async def calibrate(session: SessionDep, body: CalibrationRequest) -> CalibrationInfo:
     if body.calibration is not None:
         cal = Calibration.from_json(body.calibration)
         session.set_calibration(cal)
@@ -28,9 +27,10 @@ async def calibrate(session: SessionDep, body: CalibrationRequest) -> dict[str, 
             floor_y=body.floor_y,
             recenter=body.recenter,
         )
-    return cal.to_json()
+    return CalibrationInfo.model_validate(cal.to_json())
 
 
-@router.get("", dependencies=[SubscribeAuth])
-async def get_calibration(session: SessionDep) -> dict[str, Any] | None:
-    return session.calibration.to_json() if session.calibration else None
+@router.get("", dependencies=[SubscribeAuth], response_model=CalibrationInfo | None)
+async def get_calibration(session: SessionDep) -> CalibrationInfo | None:
+    cal = session.calibration
+    return CalibrationInfo.model_validate(cal.to_json()) if cal else None

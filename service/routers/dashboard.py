@@ -5,15 +5,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Query, Request
-from fastapi.responses import FileResponse, RedirectResponse
+from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
 
 from drivers.base import TrackerSample
 from service.deps import SessionDep, SubscribeAuth
 from service.manager import NotFound
+from service.responses import ScenePoints, TrackerPose, TrackerView
 
 router = APIRouter(tags=["dashboard"])
 ASSETS = Path(__file__).resolve().parents[1] / "dashboard"
@@ -27,47 +27,53 @@ STATIC = {
 }
 
 
-@router.get("/", include_in_schema=False)
+@router.get("/", include_in_schema=False, response_class=RedirectResponse, response_model=None)
 async def front_page(request: Request) -> RedirectResponse:
     # The page reads its token (and session) from its own query, so the query goes along.
     query = request.url.query
     return RedirectResponse("/dashboard" + (f"?{query}" if query else ""))
 
 
-@router.get("/dashboard", dependencies=[SubscribeAuth])
+@router.get(
+    "/dashboard", dependencies=[SubscribeAuth], response_class=HTMLResponse, response_model=None
+)
 async def dashboard() -> FileResponse:
     return FileResponse(ASSETS / "index.html", media_type="text/html")
 
 
-@router.get("/dashboard/static/{name}")
+@router.get("/dashboard/static/{name}", response_class=FileResponse, response_model=None)
 async def dashboard_asset(name: str) -> FileResponse:
     if name not in STATIC:
         raise NotFound(f"no dashboard asset {name!r}")
     return FileResponse(ASSETS / "static" / name, media_type=STATIC[name])
 
 
-@router.get("/v1/sessions/{session_id}/scene/points", dependencies=[SubscribeAuth])
-async def scene_points(
-    session: SessionDep, n: int = Query(4000, ge=1, le=50_000)
-) -> dict[str, Any]:
+@router.get(
+    "/v1/sessions/{session_id}/scene/points",
+    dependencies=[SubscribeAuth],
+    response_model=ScenePoints,
+)
+async def scene_points(session: SessionDep, n: int = Query(4000, ge=1, le=50_000)) -> ScenePoints:
     scene = session.config.scene
     if scene is None:
-        return {"scene": None, "points": [], "floor_height": 0.0, "total": 0}
+        return ScenePoints(scene=None, points=[], floor_height=0.0, total=0)
     pts = scene.points
     # An even stride over the stored points (already random surface samples): same answer
     # every call, so the view does not flicker on reload.
     step = max(1, len(pts) // n)
     sub = pts[::step][:n]
-    return {
-        "scene": session.config.scene_id,
-        "points": np.round(sub.astype(np.float64), 3).tolist(),
-        "floor_height": float(scene.floor_height),
-        "total": len(pts),
-    }
+    return ScenePoints(
+        scene=session.config.scene_id,
+        points=np.round(sub.astype(np.float64), 3).tolist(),
+        floor_height=float(scene.floor_height),
+        total=len(pts),
+    )
 
 
-@router.get("/v1/sessions/{session_id}/trackers", dependencies=[SubscribeAuth])
-async def trackers(session: SessionDep) -> dict[str, Any]:
+@router.get(
+    "/v1/sessions/{session_id}/trackers", dependencies=[SubscribeAuth], response_model=TrackerView
+)
+async def trackers(session: SessionDep) -> TrackerView:
     latest: dict[str, TrackerSample] = {}
     for s in reversed(session.recent):
         name = s.role.wire_name
@@ -78,11 +84,12 @@ async def trackers(session: SessionDep) -> dict[str, Any]:
     for name, s in sorted(latest.items()):
         c = cal.apply(s) if cal is not None else s
         out.append(
-            {
-                "role": name,
-                "position": [round(float(v), 4) for v in c.position],
-                "orientation": [round(float(v), 5) for v in c.orientation],
-                "t_host_ns": s.t_host_ns,
-            }
+            TrackerPose(
+                role=name,
+                position=[round(float(v), 4) for v in c.position],
+                orientation=[round(float(v), 5) for v in c.orientation],
+                t_host_ns=s.t_host_ns,
+            )
         )
-    return {"session": session.id, "connected": session.source.status.connected, "trackers": out}
+    connected = session.source.status.connected
+    return TrackerView(session=session.id, connected=connected, trackers=out)

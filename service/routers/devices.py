@@ -3,20 +3,21 @@
 from __future__ import annotations
 
 import asyncio
-from typing import Any
 
 from fastapi import APIRouter
 
 from drivers.discovery import list_devices
 from service.deps import AdminAuth, ManagerDep
+from service.responses import DeviceInfo, DeviceList
 
 router = APIRouter(prefix="/v1/devices", tags=["devices"], dependencies=[AdminAuth])
 
 
-@router.get("")
-async def devices(manager: ManagerDep) -> dict[str, Any]:
+@router.get("", response_model=DeviceList)
+async def devices(manager: ManagerDep) -> DeviceList:
     inject = manager.source_inject
     listing = await asyncio.to_thread(
         list_devices, hid_module=inject.get("hid_module"), usb_backend=inject.get("usb_backend")
     )
-    return {"devices": [d.as_dict() for d in listing.devices], "errors": listing.errors}
+    found = [DeviceInfo.model_validate(d.as_dict()) for d in listing.devices]
+    return DeviceList(devices=found, errors=listing.errors)

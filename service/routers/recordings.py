@@ -3,57 +3,62 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 from fastapi import APIRouter, Response
 from fastapi.responses import FileResponse
 
 from service.deps import AdminAuth, ManagerDep, SessionDep, SettingsDep
 from service.manager import NotFound
+from service.responses import RecordingEntry, RecordingStatus
 from service.schemas import RecordingStart
 
 router = APIRouter(tags=["recordings"], dependencies=[AdminAuth])
 
 
-@router.post("/v1/sessions/{session_id}/recording", status_code=201)
+@router.post("/v1/sessions/{session_id}/recording", status_code=201, response_model=RecordingStatus)
 async def start_recording(
     session: SessionDep, manager: ManagerDep, body: RecordingStart | None = None
-) -> dict[str, Any]:
+) -> RecordingStatus:
     info = manager.start_recording(session, body.name if body else None)
     return info.describe()
 
 
-@router.delete("/v1/sessions/{session_id}/recording")
-async def stop_recording(session: SessionDep) -> dict[str, Any]:
+@router.delete("/v1/sessions/{session_id}/recording", response_model=RecordingStatus)
+async def stop_recording(session: SessionDep) -> RecordingStatus:
     info = session.stop_recording()
     if info is None:
         raise ValueError(f"session {session.id} is not recording")
     return info.describe()
 
 
-@router.get("/v1/recordings")
-async def list_recordings(settings: SettingsDep, manager: ManagerDep) -> list[dict[str, Any]]:
+# A file no session knows of has only its name and size: the other fields stay absent.
+@router.get(
+    "/v1/recordings", response_model=list[RecordingEntry], response_model_exclude_unset=True
+)
+async def list_recordings(settings: SettingsDep, manager: ManagerDep) -> list[RecordingEntry]:
     live = {
         name: (s.id, info) for s in manager.sessions.values() for name, info in s.recordings.items()
     }
-    out: list[dict[str, Any]] = []
+    out: list[RecordingEntry] = []
     directory = settings.recordings_dir
     for path in sorted(directory.glob("*.mcap")) if directory.is_dir() else []:
-        entry: dict[str, Any] = {"name": path.name, "bytes": path.stat().st_size}
         if path.name in live:
             sid, info = live[path.name]
-            entry.update(session=sid, **info.describe())
-        out.append(entry)
+            out.append(RecordingEntry(session=sid, **info.describe().model_dump()))
+        else:
+            out.append(RecordingEntry(name=path.name, bytes=path.stat().st_size))
     return out
 
 
-@router.get("/v1/recordings/{name}")
+@router.get("/v1/recordings/{name}", response_class=FileResponse, response_model=None)
 async def download_recording(name: str, settings: SettingsDep) -> FileResponse:
     path = _recording_path(settings.recordings_dir, name)
     return FileResponse(path, media_type="application/octet-stream", filename=path.name)
 
 
-@router.delete("/v1/recordings/{name}", status_code=204)
+@router.delete(
+    "/v1/recordings/{name}", status_code=204, response_class=Response, response_model=None
+)
 async def delete_recording(name: str, settings: SettingsDep, manager: ManagerDep) -> Response:
     path = _recording_path(settings.recordings_dir, name)
     manager.delete_recording(path.name)

@@ -3,19 +3,20 @@
 from __future__ import annotations
 
 import asyncio
-from typing import Any, Literal
+from typing import Literal
 
 from fastapi import APIRouter, Query, Request, Response
 
 from service.deps import AdminAuth, ManagerDep, SettingsDep, SubscribeAuth
 from service.errors import PayloadTooLarge
 from service.manager import NotFound
+from service.responses import SceneInfo
 from service.scenes import SceneTooLarge
 
 router = APIRouter(prefix="/v1/scenes", tags=["scenes"])
 
 
-@router.post("", status_code=201, dependencies=[AdminAuth])
+@router.post("", status_code=201, dependencies=[AdminAuth], response_model=SceneInfo)
 async def upload_scene(
     request: Request,
     manager: ManagerDep,
@@ -24,7 +25,7 @@ async def upload_scene(
     up_axis: Literal["y", "z"] = "y",
     unit_scale: float = Query(1.0, gt=0),
     name: str = Query("", max_length=64),
-) -> dict[str, Any]:
+) -> SceneInfo:
     limit = settings.max_upload_bytes
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
@@ -50,20 +51,26 @@ async def upload_scene(
     return entry.describe()
 
 
-@router.get("", dependencies=[SubscribeAuth])
-async def list_scenes(manager: ManagerDep) -> list[dict[str, Any]]:
+@router.get("", dependencies=[SubscribeAuth], response_model=list[SceneInfo])
+async def list_scenes(manager: ManagerDep) -> list[SceneInfo]:
     return [e.describe() for e in manager.scenes.list()]
 
 
-@router.get("/{scene_id}", dependencies=[SubscribeAuth])
-async def get_scene(scene_id: str, manager: ManagerDep) -> dict[str, Any]:
+@router.get("/{scene_id}", dependencies=[SubscribeAuth], response_model=SceneInfo)
+async def get_scene(scene_id: str, manager: ManagerDep) -> SceneInfo:
     entry = manager.scenes.get(scene_id)
     if entry is None:
         raise NotFound(f"no scene {scene_id!r}")
     return entry.describe()
 
 
-@router.delete("/{scene_id}", status_code=204, dependencies=[AdminAuth])
+@router.delete(
+    "/{scene_id}",
+    status_code=204,
+    dependencies=[AdminAuth],
+    response_class=Response,
+    response_model=None,
+)
 async def delete_scene(scene_id: str, manager: ManagerDep) -> Response:
     manager.delete_scene(scene_id)  # on the loop: it reads the sessions' state
     return Response(status_code=204)

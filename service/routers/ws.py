@@ -137,7 +137,7 @@ async def pose_stream(ws: WebSocket, session_id: str) -> None:
         body=body.to_json(),
         fps=model.fps,
         untrained=model.untrained,
-        model=model.describe(),
+        model=model.describe().model_dump(),
         resume=resume,
         session_state=session.state,
     )

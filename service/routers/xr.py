@@ -10,17 +10,17 @@ from __future__ import annotations
 from pathlib import Path
 
 from fastapi import APIRouter
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, HTMLResponse
 
 router = APIRouter(tags=["xr"])
 ASSETS = Path(__file__).resolve().parents[1] / "dashboard"
 
 
-@router.get("/xr")
+@router.get("/xr", response_class=HTMLResponse, response_model=None)
 async def xr_page() -> FileResponse:
     return FileResponse(ASSETS / "xr.html", media_type="text/html")
 
 
-@router.get("/xr/static/xr.js")
+@router.get("/xr/static/xr.js", response_class=FileResponse, response_model=None)
 async def xr_script() -> FileResponse:
     return FileResponse(ASSETS / "static" / "xr.js", media_type="text/javascript")

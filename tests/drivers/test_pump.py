@@ -131,4 +131,6 @@ def test_a_failure_while_ticking_ends_the_pump_with_that_error() -> None:
 
     now = iter([t0 + 120 * MS] * 1000)
     with pytest.raises(RuntimeError, match="publishing broke"):
-        asyncio.run(pump(source(), FrameAssembler(), on_frame, tick_s=0.001, clock=lambda: next(now)))
+        asyncio.run(
+            pump(source(), FrameAssembler(), on_frame, tick_s=0.001, clock=lambda: next(now))
+        )
