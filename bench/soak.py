@@ -434,6 +434,29 @@ def rss_mib(pid: int) -> float | None:
     return (own + sum(_own_rss_kib(c) or 0 for c in _descendants(pid))) / 1024
 
 
+def cpu_seconds(pid: int) -> dict[str, float]:
+    """CPU seconds so far: the server itself, the processes under it (model processes), and this
+    load generator, which shares the machine's cores with them."""
+    tick = os.sysconf("SC_CLK_TCK")
+
+    def own(p: int) -> float:
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / tick  # utime + stime
+        return 0.0
+
+    mine = os.times()
+    return {
+        "server": own(pid),
+        "model_processes": sum(own(c) for c in _descendants(pid)),
+        "load_generator": mine.user + mine.system,
+    }
+
+
+def _cores_used(start: dict[str, float], end: dict[str, float], seconds: float) -> dict[str, float]:
+    return {k: round((end[k] - start[k]) / seconds, 2) for k in start}
+
+
 def _own_rss_kib(pid: int) -> int | None:
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -635,6 +658,7 @@ async def soak(args: argparse.Namespace) -> dict[str, Any]:
             tasks = _start_clients(runner, stop)
             await _warm_up(runner)
             extra["rss_start_mib"] = rss_mib(proc.pid)
+            cpu_start = cpu_seconds(proc.pid)
             runner.t0 = time.monotonic()
             for st in runner.sessions:
                 st.gaps_from = runner.t0
@@ -646,6 +670,7 @@ async def soak(args: argparse.Namespace) -> dict[str, Any]:
             ]
             await _run_for(args.duration, tasks, proc)
             extra["rss_end_mib"] = rss_mib(proc.pid)
+            extra["cpu_cores_used"] = _cores_used(cpu_start, cpu_seconds(proc.pid), args.duration)
             extra["rss_series_mib"] = [[round(t, 1), m] for t, m in series]
             extra["rss_settled_mib"] = _settled(series, args.settle)
             stop.set()

@@ -37,8 +37,10 @@ import numpy as np
 from drivers.base import TRACKED_ROLES, Role, TrackerSample
 from drivers.clock import ClockJumpDetector, ClockOffsetEstimator
 from drivers.protocol import seq_delta
+from model.rotations_np import quat_slerp
 
 NS_PER_S = 1_000_000_000
+_NLERP_ABOVE = 0.9995  # |cos θ| above which slerp falls back to normalised lerp
 
 
 class RoleFlag(enum.IntFlag):
@@ -331,14 +333,5 @@ class FrameAssembler:
 
 def slerp(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
     """Unit quaternion on the short arc from a to b at fraction t (inputs need not be unit)."""
-    a = a / math.sqrt(float(a @ a))
-    b = b / math.sqrt(float(b @ b))
-    d = float(a @ b)
-    if d < 0.0:
-        b, d = -b, -d
-    if d > 0.9995:  # nearly parallel: normalised lerp avoids dividing by sin(θ) ≈ 0
-        q = a + t * (b - a)
-        return q / math.sqrt(float(q @ q))
-    theta = math.acos(d)
-    s = math.sin(theta)
-    return (math.sin((1.0 - t) * theta) / s) * a + (math.sin(t * theta) / s) * b
+    # Nearly parallel: normalised lerp avoids dividing by sin(θ) ≈ 0.
+    return quat_slerp(a, b, t, nlerp_above=_NLERP_ABOVE)

@@ -45,32 +45,6 @@ MAX_CAPTURE_MOTION_M = 0.05
 PoseName = Literal["tpose", "apose"]
 
 
-# --- small quaternion helpers (numpy, per sample; xyzw) -----------------------------------------
-
-
-def qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ]
-    )
-
-
-def qrot(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    u, w = q[:3], q[3]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
-
-
-def qconj(q: np.ndarray) -> np.ndarray:
-    return np.array([-q[0], -q[1], -q[2], q[3]])
-
-
 # --- the calibration ----------------------------------------------------------------------------
 
 
@@ -97,13 +71,13 @@ class Calibration:
 
     def apply(self, s: TrackerSample) -> TrackerSample:
         """The sample as the pose of its SMPL joint, in the scene frame."""
-        q = qmul(self.scene_rotation, np.asarray(s.orientation, dtype=np.float64))
-        p = qrot(self.scene_rotation, np.asarray(s.position, dtype=np.float64))
+        q = rot.quat_mul(self.scene_rotation, np.asarray(s.orientation, dtype=np.float64))
+        p = rot.quat_rotate(self.scene_rotation, np.asarray(s.position, dtype=np.float64))
         p = p + self.scene_translation
         off = self.offsets.get(s.role)
         if off is not None:
-            p = p + qrot(q, off.translation)
-            q = qmul(q, off.rotation)
+            p = p + rot.quat_rotate(q, off.translation)
+            q = rot.quat_mul(q, off.rotation)
         return replace(s, position=p, orientation=q)
 
     def to_json(self) -> dict[str, Any]:
@@ -230,8 +204,7 @@ def calibrate(
         raise ValueError("hands are too close together for a T-pose/A-pose calibration")
     rest_lat = g_pos[LEFT_WRIST] - g_pos[RIGHT_WRIST]
     theta = _heading(measured) - _heading(rest_lat)
-    c, s_ = math.cos(theta), math.sin(theta)
-    body_rot = np.array([[c, 0.0, s_], [0.0, 1.0, 0.0], [-s_, 0.0, c]])  # about +Y
+    body_rot = rot.yaw_matrix(theta)
 
     scale = height_m / rest_stature()
     rest = _load_body("neutral").rest_joints
@@ -242,12 +215,14 @@ def calibrate(
     origin = np.array([head_goal[0] - local[HEAD, 0], floor_y, head_goal[2] - local[HEAD, 2]])
 
     scene_rot = rot.matrix_to_quat(body_rot.T) if recenter else np.array([0.0, 0, 0, 1])
-    scene_t = -qrot(scene_rot, origin) if recenter else np.array([0.0, -floor_y, 0.0])
+    scene_t = -rot.quat_rotate(scene_rot, origin) if recenter else np.array([0.0, -floor_y, 0.0])
     offsets = {}
     for role, (p_t, q_t) in means.items():
         j = ROLE_JOINT[role]
         joint_pos = origin + local[j]
         joint_quat = rot.matrix_to_quat(body_rot @ g_rot[j])
-        q_inv = qconj(q_t)
-        offsets[role] = TrackerOffset(qmul(q_inv, joint_quat), qrot(q_inv, joint_pos - p_t))
+        q_inv = rot.quat_conj(q_t)
+        offsets[role] = TrackerOffset(
+            rot.quat_mul(q_inv, joint_quat), rot.quat_rotate(q_inv, joint_pos - p_t)
+        )
     return Calibration(height_m, floor_y, scene_rot, scene_t, offsets, pose)

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from model.rotations_np import Quat, matrix_to_quat, quat_mul_floats, quat_to_matrix
+
 PRESETS: dict[str, np.ndarray] = {
     # Right-handed Y-up already (OpenXR stage space).
     "identity": np.eye(3),
@@ -30,38 +32,6 @@ def preset_matrix(name: str) -> np.ndarray:
         raise ValueError(
             f"unknown transform preset {name!r}; accepted: {', '.join(PRESETS)}"
         ) from None
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) → 3×3 rotation matrix."""
-    x, y, z, w = (float(v) for v in q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """3×3 rotation matrix → unit quaternion (x, y, z, w) with w ≥ 0 (Shepperd's method)."""
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    if trace > 0:
-        s = 2.0 * np.sqrt(trace + 1.0)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s]
-    out = np.array(q)
-    out /= np.linalg.norm(out)
-    return -out if out[3] < 0 else out
 
 
 @dataclass(frozen=True)
@@ -87,7 +57,7 @@ class RigidTransform:
 
     @property
     def matrix(self) -> np.ndarray:
-        return quat_to_matrix(np.asarray(self.rotation) / np.linalg.norm(self.rotation))
+        return quat_to_matrix(self.rotation)  # normalises
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Sequence[float]]) -> RigidTransform:
@@ -109,22 +79,10 @@ class RigidTransform:
 
 
 Vec3 = tuple[float, float, float]
-Quat = tuple[float, float, float, float]
 
 
 def _as_quat(q: np.ndarray) -> Quat:
     return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
-
-
-def _qmul(a: Quat, b: Quat) -> Quat:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    )
 
 
 @dataclass(frozen=True)
@@ -150,7 +108,7 @@ class SourceTransform:
         qp, qs = _as_quat(matrix_to_quat(proper)), _as_quat(matrix_to_quat(rot_s))
         lin = rot_s @ basis
         object.__setattr__(self, "_linear", tuple(tuple(float(v) for v in row) for row in lin))
-        object.__setattr__(self, "_left", _qmul(qs, qp))
+        object.__setattr__(self, "_left", quat_mul_floats(qs, qp))
         object.__setattr__(self, "_right", (-qp[0], -qp[1], -qp[2], qp[3]))
 
     def with_scene(self, scene: RigidTransform) -> SourceTransform:
@@ -162,7 +120,7 @@ class SourceTransform:
         x, y, z = position
         tx, ty, tz = self.scene.translation
         pos = (a * x + b * y + c * z + tx, d * x + e * y + f * z + ty, g * x + h * y + i * z + tz)
-        q = _qmul(_qmul(self._left, orientation), self._right)
+        q = quat_mul_floats(quat_mul_floats(self._left, orientation), self._right)
         if q[3] < 0:
             q = (-q[0], -q[1], -q[2], -q[3])
         return pos, q

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from model import rotations_np as rnp
 from model.skeleton import PARENTS
 
 # (shoulder, elbow, wrist) joint indices; the shoulder's parent (the collar) stays put.
@@ -48,7 +49,7 @@ def align_arms(
         shoulder, elbow, wrist = joints[:, s], joints[:, e], joints[:, w]
         bend = _bend(shoulder, elbow, wrist, target)
         bent_wrist = elbow + _apply(bend, wrist - elbow)
-        swing = _rotation_between(bent_wrist - shoulder, target - shoulder)
+        swing = rnp.swing(bent_wrist - shoulder, target - shoulder)
         glob[:, s] = swing @ glob[:, s]
         glob[:, e] = swing @ bend @ glob[:, e]
         glob[:, w] = wrist_rot[:, k]
@@ -80,24 +81,4 @@ def _bend(
     normal = np.cross(upper, lower)
     # Turning `lower` about upper × lower by +δ opens the elbow angle by δ; a straight arm: none.
     angle = np.where(_norm(normal) < _STRAIGHT * a * b, 0.0, angle)
-    return _axis_angle(normal / np.maximum(_norm(normal), _EPS)[..., None], angle)
-
-
-def _axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotations (n, 3, 3) by `angle` (n,) about unit `axis` (n, 3)."""
-    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
-    zero = np.zeros_like(x)
-    skew = np.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(*x.shape, 3, 3)
-    sin, cos = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
-    return np.eye(3) + sin * skew + (1.0 - cos) * (skew @ skew)
-
-
-def _rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Smallest rotations (n, 3, 3) taking directions u to v; none for (anti)parallel pairs,
-    whose axis is undefined (an arm pointing exactly away from its tracker)."""
-    u = u / np.maximum(_norm(u), _EPS)[..., None]
-    v = v / np.maximum(_norm(v), _EPS)[..., None]
-    axis = np.cross(u, v)
-    sin, cos = _norm(axis), (u * v).sum(-1)
-    angle = np.where(sin < _EPS, 0.0, np.arctan2(sin, cos))
-    return _axis_angle(axis / np.maximum(sin, _EPS)[..., None], angle)
+    return rnp.rodrigues(normal / np.maximum(_norm(normal), _EPS)[..., None], angle)

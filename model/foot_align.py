@@ -36,6 +36,7 @@ from typing import Literal
 
 import numpy as np
 
+from model import rotations_np as rnp
 from model.scene import Scene
 from model.skeleton import NUM_JOINTS
 
@@ -66,7 +67,6 @@ _MOVED = 1e-7  # metres: an ankle target closer than this is where the ankle is 
 _ROUNDING = 1e-9  # metres under the ground that are the IK's rounding, not a lift's cause
 _EPS = 1e-12
 _QUERY_CHUNK = 32  # ground queries looked up together (bounds the distance table's size)
-_EYE = np.eye(3)
 # axis @ _SKEW is the cross-product matrix [a]x, flattened row-major.
 _SKEW = np.array(
     [[0, 0, 0, 0, 0, -1, 0, 1, 0], [0, 0, 1, 0, 0, 0, -1, 0, 0], [0, -1, 0, 1, 0, 0, 0, 0, 0]],
@@ -335,22 +335,6 @@ def _apply(rot: np.ndarray, v: np.ndarray) -> np.ndarray:
     return (rot @ v[..., None])[..., 0]
 
 
-def _axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotations (..., 3, 3) by `angle` (...) about unit `axis` (..., 3)."""
-    skew = _skew(axis)
-    sin, cos = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
-    return _EYE + sin * skew + (1.0 - cos) * (skew @ skew)
-
-
-def _rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Smallest rotations taking directions u to v (none for (anti)parallel pairs, whose axis
-    is undefined)."""
-    axis = _cross(u, v)
-    sin, cos = _norm(axis), _dot(u, v)  # both scaled by |u||v|: their arctan2 is the angle
-    angle = np.where(sin <= 1e-12 * np.abs(cos), 0.0, np.arctan2(sin, cos))
-    return _axis_angle(axis / np.maximum(sin, _EPS)[..., None], angle)
-
-
 def _where(mask: np.ndarray, new: np.ndarray, old: np.ndarray) -> np.ndarray:
     """`new` where `mask` (broadcast over trailing axes), else `old` (exactly)."""
     if mask.all():
@@ -369,9 +353,9 @@ def _legs_ik(loc: np.ndarray, glob: np.ndarray, pos: np.ndarray, target: np.ndar
     reach = np.clip(_norm(target - h), np.abs(la - lb) + _REACH_MARGIN, la + lb - _REACH_MARGIN)
     cross = _cross(upper, lower)
     axis = _flexion_axis(upper, cross, la, lb, glob[:, KNEES])
-    bend = _axis_angle(axis, _bend_angle(upper, lower, cross, axis, la, lb, reach))
+    bend = rnp.rodrigues(axis, _bend_angle(upper, lower, cross, axis, la, lb, reach))
     bent = k + _apply(bend, lower)
-    swing = _rotation_between(bent - h, target - h)
+    swing = rnp.swing(bent - h, target - h)
     turn = np.concatenate([swing, swing @ bend], axis=1)  # (n, 4): hips then knees
     glob[:, HIPS + KNEES] = _where(
         np.tile(move, 2), turn @ glob[:, HIPS + KNEES], glob[:, HIPS + KNEES]
@@ -453,7 +437,7 @@ def _toes_up(loc: np.ndarray, glob: np.ndarray, pos: np.ndarray, under: np.ndarr
     side = np.sqrt(np.maximum(length * length - rise * rise, 0.0)) / np.maximum(flat, _EPS)
     goal = foot * side[..., None]
     goal[..., 1] = rise
-    turn = _rotation_between(foot, goal)
+    turn = rnp.swing(foot, goal)
     both = np.concatenate([turn, turn], axis=1)  # (n, 4): ankles then toes
     glob[:, ANKLES + TOES] = _where(
         np.tile(turn_ok, 2), both @ glob[:, ANKLES + TOES], glob[:, ANKLES + TOES]

@@ -113,8 +113,11 @@ def axis_angle_to_quat(aa: Tensor) -> Tensor:
     return torch.cat([aa * k, torch.cos(half)], dim=-1)
 
 
-def quat_slerp(a: Tensor, b: Tensor, t: Tensor | float) -> Tensor:
-    """Shortest-arc spherical interpolation; t broadcasts against the batch shape."""
+def quat_slerp(a: Tensor, b: Tensor, t: Tensor | float, nlerp_above: float = 1.0) -> Tensor:
+    """Shortest-arc spherical interpolation; t broadcasts against the batch shape.
+
+    Where sin θ < 1e-6, or the endpoints' |dot| exceeds `nlerp_above`, it is normalised lerp.
+    """
     a, b = normalize(a), normalize(b)
     dot = (a * b).sum(-1, keepdim=True)
     b = torch.where(dot < 0, -b, b)
@@ -124,7 +127,7 @@ def quat_slerp(a: Tensor, b: Tensor, t: Tensor | float) -> Tensor:
         t = t.unsqueeze(-1)
     theta = torch.acos(dot)
     sin_theta = torch.sin(theta)
-    near = sin_theta < 1e-6
+    near = (sin_theta < 1e-6) | (dot > nlerp_above)
     wa = torch.where(near, 1 - t, torch.sin((1 - t) * theta) / sin_theta.clamp_min(_EPS))
     wb = torch.where(near, t, torch.sin(t * theta) / sin_theta.clamp_min(_EPS))
     return normalize(wa * a + wb * b)
@@ -160,6 +163,14 @@ def quat_to_rot6d(q: Tensor) -> Tensor:
 
 def rot6d_to_quat(d6: Tensor) -> Tensor:
     return matrix_to_quat(rot6d_to_matrix(d6))
+
+
+def yaw_matrix(yaw: Tensor) -> Tensor:
+    """Rotation about +Y by `yaw` radians: (...) → (..., 3, 3); it turns +Z towards +X."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    z, o = torch.zeros_like(yaw), torch.ones_like(yaw)
+    rows = [c, z, s, z, o, z, -s, z, c]
+    return torch.stack(rows, dim=-1).reshape(*yaw.shape, 3, 3)
 
 
 def orthonormalize(m: Tensor) -> Tensor:

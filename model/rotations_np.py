@@ -4,15 +4,29 @@ Drivers, data tools, metrics and the client stay in numpy without importing torc
 takes array-likes with any leading batch shape and returns float64 arrays; conventions and edge
 handling are those of `model.rotations` (quaternions (x, y, z, w), 6D = first two columns, matrices
 act on column vectors), and tests/model/test_rotations.py holds both to the same checks. Also the
-Euler helpers the BVH and ASF/AMC readers need.
+numpy-only helpers with no torch caller: Euler angles for the mocap readers and writers and
+Unity, Rodrigues' formula for the IK passes, and a plain-float product for per-sample paths.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 _EPS = 1e-12
+_EYE = np.eye(3)
+# axis @ _SKEW is the cross-product matrix [a]x, flattened row-major.
+_SKEW = np.array(
+    [
+        [0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0],
+        [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    ]
+)
+
+Quat = tuple[float, float, float, float]
 
 
 def _f64(a: ArrayLike) -> np.ndarray:
@@ -122,8 +136,14 @@ def axis_angle_to_quat(aa: ArrayLike) -> np.ndarray:
     return np.concatenate([aa * k, np.cos(half)], axis=-1)
 
 
-def quat_slerp(a: ArrayLike, b: ArrayLike, t: ArrayLike) -> np.ndarray:
-    """Shortest-arc spherical interpolation; t broadcasts against the batch shape."""
+def quat_slerp(a: ArrayLike, b: ArrayLike, t: ArrayLike, nlerp_above: float = 1.0) -> np.ndarray:
+    """Shortest-arc spherical interpolation; t broadcasts against the batch shape.
+
+    Where sin θ < 1e-6, or the endpoints' |dot| exceeds `nlerp_above`, it is normalised lerp.
+    """
+    if np.ndim(a) == 1 and np.ndim(b) == 1 and np.ndim(t) == 0:
+        one = float(np.asarray(t, np.float64))
+        return _slerp_one(np.asarray(a, np.float64), np.asarray(b, np.float64), one, nlerp_above)
     a, b = normalize(a), normalize(b)
     dot = (a * b).sum(-1, keepdims=True)
     b = np.where(dot < 0, -b, b)
@@ -133,11 +153,42 @@ def quat_slerp(a: ArrayLike, b: ArrayLike, t: ArrayLike) -> np.ndarray:
         t = t[..., None]
     theta = np.arccos(dot)
     sin_theta = np.sin(theta)
-    near = sin_theta < 1e-6
+    near = (sin_theta < 1e-6) | (dot > nlerp_above)
     safe = np.maximum(sin_theta, _EPS)
     wa = np.where(near, 1 - t, np.sin((1 - t) * theta) / safe)
     wb = np.where(near, t, np.sin(t * theta) / safe)
     return normalize(wa * a + wb * b)
+
+
+def _slerp_one(a: np.ndarray, b: np.ndarray, t: float, nlerp_above: float) -> np.ndarray:
+    """`quat_slerp` of one pair in scalar maths: the frame assembler interpolates one tracker at
+    a time, where numpy's per-call cost on 4-vectors would be most of the work."""
+    a = a / max(math.sqrt(float(a @ a)), _EPS)
+    b = b / max(math.sqrt(float(b @ b)), _EPS)
+    dot = float(a @ b)
+    if dot < 0.0:
+        b, dot = -b, -dot
+    dot = min(dot, 1.0)
+    theta = math.acos(dot)
+    sin_theta = math.sin(theta)
+    if sin_theta < 1e-6 or dot > nlerp_above:
+        wa, wb = 1.0 - t, t
+    else:
+        wa, wb = math.sin((1.0 - t) * theta) / sin_theta, math.sin(t * theta) / sin_theta
+    q = wa * a + wb * b
+    return q / max(math.sqrt(float(q @ q)), _EPS)
+
+
+def quat_mul_floats(a: Quat, b: Quat) -> Quat:
+    """`quat_mul` on plain floats: one sample at a time, numpy's per-call cost would dominate."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
 
 
 # --- matrices, axis-angle, 6D ------------------------------------------------------------------
@@ -172,6 +223,37 @@ def quat_to_rot6d(q: ArrayLike) -> np.ndarray:
 
 def rot6d_to_quat(d6: ArrayLike) -> np.ndarray:
     return matrix_to_quat(rot6d_to_matrix(d6))
+
+
+def yaw_matrix(yaw: ArrayLike) -> np.ndarray:
+    """Rotation about +Y by `yaw` radians: (...) → (..., 3, 3); it turns +Z towards +X."""
+    return _axis_matrix(_f64(yaw), "Y")
+
+
+def rodrigues(axis: ArrayLike, angle: ArrayLike) -> np.ndarray:
+    """Rotations (..., 3, 3) by `angle` (...) about unit `axis` (..., 3): I + sin K + (1 − cos) K².
+
+    For callers that hold axis and angle apart (the IK passes); `axis_angle_to_matrix` is the
+    general conversion.
+    """
+    axis, angle = _f64(axis), _f64(angle)
+    skew = (axis @ _SKEW).reshape(*axis.shape[:-1], 3, 3)
+    sin, cos = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
+    return _EYE + sin * skew + (1.0 - cos) * (skew @ skew)
+
+
+def swing(u: ArrayLike, v: ArrayLike) -> np.ndarray:
+    """Smallest rotations (..., 3, 3) taking directions u to v, by `rodrigues`; the identity for
+    (anti)parallel pairs, whose axis is undefined (unlike `rotation_between`'s half turn).
+
+    u and v need not be unit; few numpy calls, since the IK passes run it on a few rows per frame.
+    """
+    u, v = _f64(u), _f64(v)
+    axis = ((u @ _SKEW).reshape(*u.shape[:-1], 3, 3) @ v[..., None])[..., 0]
+    sin = np.sqrt((axis[..., None, :] @ axis[..., :, None])[..., 0, 0])
+    cos = (u[..., None, :] @ v[..., :, None])[..., 0, 0]  # both scaled by |u||v|
+    angle = np.where(sin <= 1e-12 * np.abs(cos), 0.0, np.arctan2(sin, cos))
+    return rodrigues(axis / np.maximum(sin, _EPS)[..., None], angle)
 
 
 def orthonormalize(m: ArrayLike) -> np.ndarray:
@@ -222,6 +304,38 @@ def euler_to_matrix(angles_deg: ArrayLike, order: str) -> np.ndarray:
     for i, axis in enumerate(order.upper()):
         out = out @ _axis_matrix(angles[..., i], axis)
     return out
+
+
+def matrix_to_euler_zxy(m: ArrayLike) -> np.ndarray:
+    """Degrees (z, x, y) with m = Rz(z) · Rx(x) · Ry(y), for (..., 3, 3) rotation matrices.
+
+    At x = ±90° only z ± y is defined: y is set to 0 there and z takes the whole rotation.
+    """
+    m = _f64(m)
+    cos_x = np.hypot(m[..., 2, 0], m[..., 2, 2])
+    x = np.arctan2(m[..., 2, 1], cos_x)
+    locked = cos_x < 1e-9
+    z = np.where(
+        locked, np.arctan2(m[..., 1, 0], m[..., 0, 0]), np.arctan2(-m[..., 0, 1], m[..., 1, 1])
+    )
+    y = np.where(locked, 0.0, np.arctan2(-m[..., 2, 0], m[..., 2, 2]))
+    return np.rad2deg(np.stack([z, x, y], axis=-1))
+
+
+def matrix_to_euler_yxz(m: ArrayLike) -> np.ndarray:
+    """Degrees (y, x, z) with m = Ry(y) · Rx(x) · Rz(z), for (..., 3, 3) rotation matrices (Unity's
+    order). R[1,2] = −sin x, R[0,2] / R[2,2] = tan y, R[1,0] / R[1,1] = tan z.
+
+    At x = ±90° only y ± z is defined: z is set to 0 there and y comes from R[0,0] and R[2,0].
+    """
+    m = _f64(m)
+    sin_x = np.clip(-m[..., 1, 2], -1.0, 1.0)
+    x = np.arcsin(sin_x)
+    locked = np.abs(sin_x) > 1.0 - 1e-9
+    y = np.where(locked, np.arctan2(-m[..., 2, 0], m[..., 0, 0]),
+                 np.arctan2(m[..., 0, 2], m[..., 2, 2]))  # fmt: skip
+    z = np.where(locked, 0.0, np.arctan2(m[..., 1, 0], m[..., 1, 1]))
+    return np.degrees(np.stack([y, x, z], axis=-1))
 
 
 def _axis_matrix(theta: np.ndarray, axis: str) -> np.ndarray:

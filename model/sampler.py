@@ -303,6 +303,16 @@ class StreamingSampler:
         return self.frames_in - self.frames_out
 
     @property
+    def frames_held(self) -> int:
+        """Real frames in the window (the rows before them are cold-start padding)."""
+        return min(self.frames_in, self.window)
+
+    @property
+    def window_fill(self) -> float:
+        """Share of the window that holds real frames, 0 to 1."""
+        return self.frames_held / self.window
+
+    @property
     def batch_key(self) -> BatchKey:
         """Samplers with equal keys may have their windows sampled in one `sample_batch`."""
         points = self.scene is not None and self.guidance
@@ -446,8 +456,7 @@ class StreamingSampler:
 
     def _valid(self) -> Tensor:
         """(1, N) True on the window's real frames, False on the cold-start padding before them."""
-        n_real = min(self.frames_in, self.window)
-        return (torch.arange(self.window) >= self.window - n_real)[None]
+        return (torch.arange(self.window) >= self.window - self.frames_held)[None]
 
     def _known(self, frame: WindowFrame) -> tuple[Tensor, Tensor]:
         """Published frames inside the window, in its frame: (1, N, 132) and mask (1, N).

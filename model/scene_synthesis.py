@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from model.rotations_np import yaw_matrix
 from model.scene import Scene
 
 try:
@@ -117,11 +118,6 @@ class SynthScene:
     scene: Scene
     transform: WorldTransform
     boxes: list[Box] = field(default_factory=list)
-
-
-def yaw_matrix(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def contact_height(joints: np.ndarray, percentile: float = 5.0) -> float:

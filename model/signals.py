@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from model.rotations import matrix_to_rot6d
+from model.rotations import matrix_to_rot6d, yaw_matrix
 from model.skeleton import TRACKER_JOINTS
 
 __all__ = [
@@ -122,14 +122,6 @@ class WindowFrame:
 
     origin: Tensor
     yaw: Tensor | None = None
-
-
-def yaw_matrix(yaw: Tensor) -> Tensor:
-    """Rotation about +Y by `yaw` radians: (...) → (..., 3, 3); it turns +Z towards +X."""
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    z, o = torch.zeros_like(yaw), torch.ones_like(yaw)
-    rows = [c, z, s, z, o, z, -s, z, c]
-    return torch.stack(rows, dim=-1).reshape(*yaw.shape, 3, 3)
 
 
 def heading_yaw(rot: Tensor) -> Tensor:

@@ -7,9 +7,9 @@ Two kinds of figures:
   (queued for the model), model_start→model_end (the window), model_end→publish (the send, per
   subscriber); end-to-end is t_capture→t_publish (docs/protocol.md §4.2), so it needs a subscriber.
 - state, read at scrape time from the live sessions (`SessionCollector`): frames published and
-  dropped by reason, tracker samples and errors by kind, ring fill, subscribers, device connected,
-  session state, and each OSC output's frames sent, rate-skipped and failed. The sessions already
-  count these; reading them keeps one source of truth.
+  dropped by reason, tracker samples and errors by kind, the model window's fill, subscribers,
+  device connected, session state, and each OSC output's frames sent, rate-skipped and failed.
+  The sessions already count these; reading them keeps one source of truth.
 
 `RollingLatency` keeps the last minute of stage latencies for `/v1/stats` (p50/p99), which the
 dashboard polls; Prometheus users compute the same from the histograms.
@@ -307,8 +307,10 @@ class _SessionFamilies:
         self.connected = GaugeMetricFamily(
             "s2stream_device_connected", "1 while the session's source is connected", labels=sl
         )
-        self.ring = GaugeMetricFamily(
-            "s2stream_ring_fill_ratio", "Fill of the session's frame ring buffer", labels=sl
+        self.window_fill = GaugeMetricFamily(
+            "s2stream_window_fill_ratio",
+            "Share of the session's model window holding frames",
+            labels=sl,
         )
         self.subs = GaugeMetricFamily(
             "s2stream_subscribers", "Pose WebSocket subscribers", labels=sl
@@ -356,7 +358,7 @@ class _SessionFamilies:
             self.ingest_connections.add_metric(sl, ingest["connections"])
             self.ingest_dropped.add_metric(sl, ingest["rate_dropped"])
         self.connected.add_metric(sl, 1.0 if st.connected else 0.0)
-        self.ring.add_metric(sl, s.ring.fill)
+        self.window_fill.add_metric(sl, s.job.window_fill)
         self.subs.add_metric(sl, s.hub.subscribers)
         for state in SessionState:
             self.state.add_metric([*sl, state.value], 1.0 if s.state is state else 0.0)
@@ -379,7 +381,7 @@ class _SessionFamilies:
             self.ingest_connections,
             self.ingest_dropped,
             self.connected,
-            self.ring,
+            self.window_fill,
             self.subs,
             self.state,
             self.stride,
@@ -429,7 +431,7 @@ def _stats_row(metrics: Metrics, s: Session, now_ns: int) -> SessionStatsRow:
         errors={k.value: v for k, v in st.errors.items()},
         reconnects=st.reconnects,
         last_error=st.last_error,
-        ring_fill=round(s.ring.fill, 3),
+        window_fill=round(s.job.window_fill, 3),
         scene=s.config.scene_id,
         untrained=s.config.model.untrained,
     )

@@ -103,7 +103,10 @@ class FrameCounters(BaseModel):
     held: dict[str, int] = Field(description="frames a tracker's last pose was held, by role")
     lost: dict[str, int] = Field(description="times a tracker was lost, by role")
     clock_reanchors: int
-    ring_fill: float = Field(description="0 to 1")
+    window_fill: float = Field(
+        description="frames the model's window holds over its length: 1 once a window's worth "
+        "streamed, from 0 again after a stream restart"
+    )
 
 
 class SubscriberStats(BaseModel):
@@ -275,7 +278,7 @@ class SessionStatsRow(BaseModel):
     errors: dict[str, int] = Field(description="source faults by kind")
     reconnects: int
     last_error: str | None
-    ring_fill: float
+    window_fill: float = Field(description="as frames.window_fill of the session")
     scene: str | None
     untrained: bool
 

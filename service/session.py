@@ -1,8 +1,9 @@
 """`Session`: one tracker source through to one pose stream.
 
-A session owns its source, frame assembler, ring buffer, model job (sampler state, run by the
-shared `ModelWorker`), hub and optional recorder, and runs as its own asyncio task: a fault in one
-session (its source dies, its model window fails) changes only its own state, never another's.
+A session owns its source, frame assembler, model job (sampler state, run by the shared
+`ModelWorker`; the sampler's window is the only store of the recent frames), hub and optional
+recorder, and runs as its own asyncio task: a fault in one session (its source dies, its model
+window fails) changes only its own state, never another's.
 
 States: starting → live; `degraded` while the source is disconnected (drivers retry with
 back-off and the session recovers by itself); `tracking_lost` once a tracker is silent past the
@@ -32,7 +33,6 @@ from drivers.calibration import Calibration, calibrate, rest_stature
 from drivers.clock import ClockOffsetEstimator
 from drivers.ingest import IngestSource, ingest_status
 from drivers.pump import pump
-from drivers.ring import RingBuffer
 from model.body_scale import BodyScale, StatureEstimator
 from model.sampler import StreamingSampler as SessionSampler
 from model.scene import Scene
@@ -149,7 +149,6 @@ class Session:
                 lost_after_ns=config.lost_ms * 1_000_000,
             )
         )
-        self.ring = RingBuffer(2 * cfg.window)
         # Frames leave the model in bursts: `stride` frames (raised under load), or up to the
         # worker's backlog cap when it catches up. A queue shorter than a burst would drop frames
         # even for a client that keeps up, so it holds at least one largest burst plus a stride.
@@ -304,7 +303,6 @@ class Session:
 
     def _on_frame(self, frame: AssembledFrame) -> None:
         self.frames_assembled += 1
-        self.ring.append(frame)
         self.frames_invalid += 0 if frame.valid else 1
         if not self.source.status.connected:
             # Nothing is published while the source is gone (not even held frames): the stream
@@ -538,7 +536,7 @@ class Session:
             held={role.name.lower(): n for role, n in a.held.items()},
             lost={role.name.lower(): n for role, n in a.lost.items()},
             clock_reanchors=a.clock_reanchors,
-            ring_fill=round(self.ring.fill, 3),
+            window_fill=round(self.job.window_fill, 3),
         )
 
 

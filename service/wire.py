@@ -151,7 +151,7 @@ def convert_rotations(local_rot: np.ndarray, fmt: str) -> np.ndarray:
     if fmt == "matrix":
         out = m.reshape(NUM_JOINTS, 9)
     elif fmt == "rot6d":  # first two COLUMNS, concatenated (c1, c2)
-        out = np.concatenate([m[:, :, 0], m[:, :, 1]], axis=1)
+        out = rnp.matrix_to_rot6d(m)
     elif fmt == "quat":
         out = rnp.matrix_to_quat(m)
     elif fmt == "axis_angle":

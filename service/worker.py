@@ -117,6 +117,12 @@ class ModelJob:
     def base_stride(self) -> int:
         return self.sampler.stride
 
+    @property
+    def window_fill(self) -> float:
+        """The sampler's window fill, safe to read from any thread: plain int reads of a sampler
+        that only a worker thread changes (a reset swaps in a fresh one, read whole)."""
+        return self.sampler.window_fill
+
 
 class ModelWorker:
     def __init__(

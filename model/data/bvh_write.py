@@ -25,22 +25,6 @@ _ROTATION_CHANNELS = " ".join(f"{axis}rotation" for axis in ROTATION_ORDER)
 _END_SITE_FROM_BONE = 0.5
 
 
-def matrix_to_euler_zxy(m: np.ndarray) -> np.ndarray:
-    """Degrees (z, x, y) with m = Rz(z) · Rx(x) · Ry(y), for (..., 3, 3) rotation matrices.
-
-    At x = ±90° only z ± y is defined: y is set to 0 there and z takes the whole rotation.
-    """
-    m = np.asarray(m, dtype=np.float64)
-    cos_x = np.hypot(m[..., 2, 0], m[..., 2, 2])
-    x = np.arctan2(m[..., 2, 1], cos_x)
-    locked = cos_x < 1e-9
-    z = np.where(
-        locked, np.arctan2(m[..., 1, 0], m[..., 0, 0]), np.arctan2(-m[..., 0, 1], m[..., 1, 1])
-    )
-    y = np.where(locked, 0.0, np.arctan2(-m[..., 2, 0], m[..., 2, 2]))
-    return np.rad2deg(np.stack([z, x, y], axis=-1))
-
-
 def _children(j: int) -> list[int]:
     return [c for c in range(NUM_JOINTS) if PARENTS[c] == j]
 
@@ -113,7 +97,7 @@ def smpl_bvh_text(
     if not frame_time > 0:
         raise ValueError(f"frame time must be positive, got {frame_time}")
     scale = UNITS_PER_METRE[units]
-    euler = matrix_to_euler_zxy(rot.quat_to_matrix(quat))  # (T, 22, 3), normalises the quats
+    euler = rot.matrix_to_euler_zxy(rot.quat_to_matrix(quat))  # (T, 22, 3), normalises the quats
     motion = np.concatenate([root * scale, euler[:, _depth_first()].reshape(frames, -1)], axis=1)
     lines = ["HIERARCHY", *_joint_lines(0, 0, np.asarray(offsets, dtype=np.float64), scale)]
     lines += ["MOTION", f"Frames: {frames}", f"Frame Time: {frame_time:.8f}"]

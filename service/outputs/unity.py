@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from model.rotations_np import matrix_to_euler_yxz
+
 _POSITION_SIGNS = np.array([-1.0, 1.0, 1.0])
 _QUAT_SIGNS = np.array([1.0, -1.0, -1.0, 1.0])
 _MIRROR = np.diag(_POSITION_SIGNS)
@@ -57,12 +59,5 @@ def euler_degrees(m_unity: np.ndarray) -> np.ndarray:
     R[1,2] = −sin x, R[0,2] / R[2,2] = tan y, R[1,0] / R[1,1] = tan z. At x = ±90° (gimbal
     lock) only y ± z is defined; z is then 0 and y comes from R[0,0] and R[2,0].
     """
-    m = np.asarray(m_unity, dtype=np.float64)
-    sin_x = np.clip(-m[..., 1, 2], -1.0, 1.0)
-    x = np.arcsin(sin_x)
-    locked = np.abs(sin_x) > 1.0 - 1e-9
-    y = np.where(locked, np.arctan2(-m[..., 2, 0], m[..., 0, 0]),
-                 np.arctan2(m[..., 0, 2], m[..., 2, 2]))  # fmt: skip
-    z = np.where(locked, 0.0, np.arctan2(m[..., 1, 0], m[..., 1, 1]))
-    out = np.degrees(np.stack([x, y, z], axis=-1))
+    out = matrix_to_euler_yxz(m_unity)[..., [1, 0, 2]]
     return np.where(out <= -180.0, out + 360.0, out)

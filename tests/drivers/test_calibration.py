@@ -16,8 +16,6 @@ from drivers.calibration import (
     Calibration,
     calibrate,
     calibration_pose,
-    qmul,
-    qrot,
     rest_stature,
 )
 from model import rotations_np as rot
@@ -54,13 +52,13 @@ def tracker_readings(joints, offsets, rng, n: int = 10, noise: float = 0.0):
         for role, (rj, pj) in joints.items():
             q_off, t_off = offsets[role]
             q_t = tracker_quat(rj, q_off)
-            p_t = pj - qrot(q_t, t_off) + rng.normal(scale=noise, size=3)
+            p_t = pj - rot.quat_rotate(q_t, t_off) + rng.normal(scale=noise, size=3)
             samples.append(TrackerSample(role, i * 10_000_000, p_t, q_t))
     return samples
 
 
 def tracker_quat(joint_rot: np.ndarray, q_off: np.ndarray) -> np.ndarray:
-    return qmul(rot.matrix_to_quat(joint_rot), _inv(q_off))
+    return rot.quat_mul(rot.matrix_to_quat(joint_rot), _inv(q_off))
 
 
 def assumed_head(joints, body_rot, height: float, floor: float, q_off: np.ndarray):
@@ -69,7 +67,7 @@ def assumed_head(joints, body_rot, height: float, floor: float, q_off: np.ndarra
     rj, pj = joints[Role.HEAD]
     headset = pj + 0.10 * body_rot[:, 2]
     headset[1] = floor + EYE_HEIGHT_RATIO * height
-    return q_off, qrot(_inv(tracker_quat(rj, q_off)), pj - headset)
+    return q_off, rot.quat_rotate(_inv(tracker_quat(rj, q_off)), pj - headset)
 
 
 @settings(max_examples=25)
@@ -96,10 +94,13 @@ def test_recovers_offsets_so_apply_gives_the_joint_poses(
     lateral[1] = 0.0
     d = lateral / np.linalg.norm(lateral)
     q_lt = tracker_quat(joints[Role.LEFT_HAND][0], offsets[Role.LEFT_HAND][0])
-    left_world = qrot(q_lt, offsets[Role.LEFT_HAND][1])
+    left_world = rot.quat_rotate(q_lt, offsets[Role.LEFT_HAND][1])
     right_world = left_world - 2 * (left_world @ d) * d
     q_rt = tracker_quat(joints[Role.RIGHT_HAND][0], offsets[Role.RIGHT_HAND][0])
-    offsets[Role.RIGHT_HAND] = (offsets[Role.RIGHT_HAND][0], qrot(_inv(q_rt), right_world))
+    offsets[Role.RIGHT_HAND] = (
+        offsets[Role.RIGHT_HAND][0],
+        rot.quat_rotate(_inv(q_rt), right_world),
+    )
 
     capture = tracker_readings(joints, offsets, rng)
     cal = calibrate(capture, pose=pose, height_m=height, recenter=recenter)  # type: ignore[arg-type]
@@ -184,10 +185,3 @@ def test_identity_and_json_round_trip() -> None:
         Calibration.from_json(bad)
     with pytest.raises(ValueError, match="missing key 'floor_y'"):
         Calibration.from_json({"user_height_m": 1.7})
-
-
-def test_quaternion_helpers_match_the_model_maths() -> None:
-    rng = np.random.default_rng(5)
-    a, b, v = random_quat(rng), random_quat(rng), rng.normal(size=3)
-    np.testing.assert_allclose(qmul(a, b), rot.quat_mul(a, b), atol=1e-12)
-    np.testing.assert_allclose(qrot(a, v), rot.quat_rotate(a, v), atol=1e-12)

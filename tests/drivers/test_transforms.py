@@ -9,13 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.transforms import (
-    RigidTransform,
-    SourceTransform,
-    matrix_to_quat,
-    preset_matrix,
-    quat_to_matrix,
-)
+from drivers.transforms import RigidTransform, SourceTransform, preset_matrix
+from model.rotations_np import matrix_to_quat, quat_to_matrix
 
 unit_quats = (
     st.tuples(*[st.floats(-1, 1, allow_nan=False)] * 4)

@@ -26,7 +26,12 @@ NAMES = (
     "matrix_to_quat", "quat_to_axis_angle", "axis_angle_to_quat", "quat_slerp",
     "axis_angle_to_matrix", "matrix_to_axis_angle", "rot6d_to_matrix", "matrix_to_rot6d",
     "quat_to_rot6d", "rot6d_to_quat", "orthonormalize", "geodesic_angle", "rotation_between",
+    "yaw_matrix",
 )  # fmt: skip
+NUMPY_ONLY = {
+    "euler_to_matrix", "matrix_to_euler_zxy", "matrix_to_euler_yxz", "rodrigues", "swing",
+    "quat_mul_floats",
+}  # fmt: skip
 
 
 class TorchAsNumpy:
@@ -195,6 +200,50 @@ def test_slerp_batched_t_and_identical_endpoints(rot: Any) -> None:
     _close(rot.quat_slerp(5 * q, 2 * q, 0.5), q)  # unnormalised in, unit out
 
 
+def test_slerp_of_one_pair_equals_the_batched_slerp() -> None:
+    rng = np.random.default_rng(12)
+    a = Rn.quat_normalize(rng.normal(size=(256, 4)))
+    near = a + rng.normal(scale=rng.uniform(0, 0.05, size=(256, 1)), size=(256, 4))
+    b = np.concatenate([Rn.quat_normalize(rng.normal(size=(128, 4))), near[128:]])
+    b[:8] = -a[:8]  # the same rotation: sin θ = 0
+    t = rng.uniform(size=256)
+    for above in (1.0, 0.9995):
+        batched = Rn.quat_slerp(a, b, t, above)
+        one = np.stack([Rn.quat_slerp(a[i], 3 * b[i], t[i], above) for i in range(256)])
+        np.testing.assert_allclose(one, batched, atol=1e-14, rtol=0)
+
+
+@both
+def test_slerp_nlerp_above_lerps_close_endpoints_only(rot: Any) -> None:
+    a = rot.axis_angle_to_quat(np.array([0.0, 0.02, 0.0]))  # |dot| = cos(0.01) > 0.9995
+    b = rot.axis_angle_to_quat(np.array([0.0, -0.02, 0.0]))
+    lerp = 0.7 * a + 0.3 * b
+    _close(rot.quat_slerp(a, b, 0.3, 0.9995), lerp / np.linalg.norm(lerp), atol=1e-15)
+    far = rot.axis_angle_to_quat(np.array([0.0, 1.0, 0.0]))
+    np.testing.assert_array_equal(rot.quat_slerp(a, far, 0.3, 0.9995), rot.quat_slerp(a, far, 0.3))
+
+
+def test_slerp_nlerp_above_twins_agree() -> None:
+    rng = np.random.default_rng(11)
+    a = Rn.quat_normalize(rng.normal(size=(64, 4)))
+    b = Rn.quat_normalize(a + rng.normal(scale=rng.uniform(0, 0.1, size=(64, 1)), size=(64, 4)))
+    t = rng.uniform(size=64)
+    got = Rn.quat_slerp(a, b, t, 0.9995)
+    with torch.no_grad():
+        ta, tb, tt = (torch.from_numpy(x) for x in (a, b, t))
+        want = R.quat_slerp(ta, tb, tt, 0.9995).numpy()
+    np.testing.assert_allclose(got, want, atol=1e-12, rtol=0)
+
+
+@both
+def test_yaw_matrix_turns_z_towards_x(rot: Any) -> None:
+    yaw = np.array([0.0, 0.3, -2.0, math.pi])
+    expected = Rn.axis_angle_to_matrix(yaw[:, None] * np.array([0.0, 1.0, 0.0]))
+    _close(rot.yaw_matrix(yaw), expected, atol=1e-12)
+    _close(rot.yaw_matrix(np.array(math.pi / 2)) @ np.array([0.0, 0.0, 1.0]), np.eye(3)[0])
+    assert rot.yaw_matrix(np.zeros((2, 3))).shape == (2, 3, 3, 3)
+
+
 @both
 @given(axis=axes(), angle=st.floats(0.0, math.pi), q=quats())
 def test_geodesic_angle_is_the_relative_angle(
@@ -273,6 +322,8 @@ def _random_args(name: str, rng: np.random.Generator) -> list[Any]:
         return [d6]
     if name == "orthonormalize":
         return [mat + 0.1 * rng.normal(size=(n, 3, 3))]
+    if name == "yaw_matrix":
+        return [rng.uniform(-4, 4, size=n)]
     if name == "geodesic_angle":
         return [mat, Rn.quat_to_matrix(rng.normal(size=(n, 4)))]
     if name.startswith("matrix"):
@@ -295,7 +346,7 @@ def test_the_twins_have_the_same_functions() -> None:
         )
         return {n for n in own if not n.startswith("_")}
 
-    assert public(R) == set(NAMES) and public(Rn) == set(NAMES) | {"euler_to_matrix"}
+    assert public(R) == set(NAMES) and public(Rn) == set(NAMES) | NUMPY_ONLY
 
 
 def test_numpy_twin_takes_lists_and_float32() -> None:
@@ -341,3 +392,55 @@ def test_euler_to_matrix_is_intrinsic_in_the_given_order() -> None:
     np.testing.assert_allclose(batch, np.broadcast_to(np.eye(3), (4, 2, 3, 3)))
     with pytest.raises(ValueError, match="axis"):
         Rn.euler_to_matrix(angles, "XYW")
+
+
+@given(a=quats(), b=quats())
+def test_quat_mul_floats_is_quat_mul(a: np.ndarray, b: np.ndarray) -> None:
+    got = Rn.quat_mul_floats(tuple(a.tolist()), tuple(b.tolist()))
+    assert all(isinstance(x, float) for x in got)
+    scale = max(1.0, float(np.linalg.norm(a) * np.linalg.norm(b)))  # rounding grows with |a||b|
+    np.testing.assert_allclose(got, Rn.quat_mul(a, b), rtol=0, atol=1e-11 * scale)
+
+
+@given(axis=axes(), angle=st.floats(-2 * math.pi, 2 * math.pi))
+def test_rodrigues_is_axis_angle_to_matrix(axis: np.ndarray, angle: float) -> None:
+    _close(Rn.rodrigues(axis, np.float64(angle)), Rn.axis_angle_to_matrix(axis * angle), 1e-12)
+    batch = Rn.rodrigues(np.broadcast_to(axis, (2, 4, 3)), np.full((2, 4), angle))
+    assert batch.shape == (2, 4, 3, 3)
+
+
+@given(u=axes(), v=axes(), su=_scale, sv=_scale)
+def test_swing_maps_u_to_v(u: np.ndarray, v: np.ndarray, su: float, sv: float) -> None:
+    m = Rn.swing(su * u, sv * v)
+    _assert_rotation_matrix(m)
+    if np.linalg.norm(np.cross(u, v)) > 1e-9:
+        _close(m @ u, v)
+
+
+def test_swing_leaves_parallel_and_antiparallel_pairs_alone() -> None:
+    u = np.array([[0.0, 2.0, 0.0], [0.3, -0.4, 1.2]])
+    np.testing.assert_array_equal(Rn.swing(u, 3 * u), np.broadcast_to(np.eye(3), (2, 3, 3)))
+    np.testing.assert_array_equal(Rn.swing(u, -u), np.broadcast_to(np.eye(3), (2, 3, 3)))
+
+
+def _euler_cases() -> np.ndarray:
+    """Random rotations and gimbal-locked ones (middle angle ±90°)."""
+    rng = np.random.default_rng(13)
+    angles = rng.uniform(-180, 180, size=(40, 3))
+    angles[:, 1] = rng.uniform(-89, 89, size=40)  # the middle angle's range is [-90, 90]
+    angles[::4, 1] = 90.0
+    angles[1::4, 1] = -90.0
+    return angles
+
+
+@pytest.mark.parametrize(
+    ("fn", "order"), [(Rn.matrix_to_euler_zxy, "ZXY"), (Rn.matrix_to_euler_yxz, "YXZ")]
+)
+def test_matrix_to_euler_inverts_euler_to_matrix(fn: Callable[..., np.ndarray], order: str) -> None:
+    m = Rn.euler_to_matrix(_euler_cases(), order)
+    angles = fn(m)
+    assert angles.shape == (40, 3)
+    _close(Rn.euler_to_matrix(angles, order), m, atol=1e-9)
+    free = np.abs(np.abs(_euler_cases()[:, 1]) - 90.0) > 1e-6
+    _close(angles[free], _euler_cases()[free], atol=1e-9)
+    assert np.all(angles[~free][:, 2] == 0.0)  # locked: the last angle is set to 0

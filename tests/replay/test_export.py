@@ -10,7 +10,7 @@ import pytest
 
 from model import rotations_np as rot
 from model.data.bvh import read_bvh
-from model.data.bvh_write import matrix_to_euler_zxy, smpl_bvh_text
+from model.data.bvh_write import smpl_bvh_text
 from model.skeleton import JOINT_NAMES, NUM_JOINTS, BodyName, forward_kinematics_np, load_body
 from replay import schemas as sc
 from replay.export import export_bvh, pose_track
@@ -118,7 +118,7 @@ def read_bvh_text_fps(tmp_path: Path, text: str) -> float:
 def test_euler_decomposition_inverts_the_readers_composition() -> None:
     quat, _ = random_motion(50, seed=3)
     m = rot.quat_to_matrix(quat)
-    back = rot.euler_to_matrix(matrix_to_euler_zxy(m), "ZXY")
+    back = rot.euler_to_matrix(rot.matrix_to_euler_zxy(m), "ZXY")
     assert np.abs(back - m).max() < 1e-9  # includes the gimbal-locked knee
 
 

@@ -115,7 +115,7 @@ def test_metrics_rise_and_a_lost_device_degrades_only_its_session(
             assert value(m1, "s2stream_session_state", state="live", **sel) == 1
             assert value(m1, "s2stream_build_info") == 1
             assert value(m1, "s2stream_model_untrained") == 1
-            assert 0 < value(m1, "s2stream_ring_fill_ratio", **sel) <= 1
+            assert 0 < value(m1, "s2stream_window_fill_ratio", **sel) <= 1
             dropped = value(m1, "s2stream_frames_dropped_total", reason="model_backlog", **sel)
             assert dropped >= 0
 

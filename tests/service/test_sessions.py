@@ -1,5 +1,6 @@
 """Sessions in process: a disconnected device degrades only its own session and recovers;
-calibration; a full disk stops the recording, not the session; the worker batches sessions."""
+calibration; a full disk stops the recording, not the session; the worker batches sessions;
+the window fill follows the stream."""
 
 from __future__ import annotations
 
@@ -230,3 +231,37 @@ def test_worker_max_batch_one_runs_every_window_alone() -> None:
     assert all(j.stats.batched_windows == 0 for j in jobs)
     with pytest.raises(ValueError, match="max_batch"):
         ModelWorker(max_batch=0)
+
+
+def test_window_fill_grows_as_frames_arrive_and_reaches_one(
+    tmp_path: Path, walk_recording: Path, hub: tuple[FakeHidApi, FakeHidDevice, FakeHidDevice]
+) -> None:
+    api, dev, _ = hub
+    settings = Settings(untrained=True, admin_token="admin-token-1", data_dir=tmp_path)
+    player = Player(walk_recording, HidSink(dev), PlayerOptions(loop=True)).start()
+    seen: list[dict[str, Any]] = []
+    try:
+        with TestClient(create_app(settings, source_inject={"hid_module": api})) as client:
+            r = client.post("/v1/sessions", json={"source": "hid://1209:0007?serial=A"}, headers=H)
+            assert r.status_code == 201, r.text
+            sid = r.json()["id"]
+            session = client.app.state.manager.get(sid)  # type: ignore[attr-defined]
+            window = session.job.sampler.window
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:  # poll until a window's worth streamed, bounded
+                frames = client.get(f"/v1/sessions/{sid}", headers=H).json()["frames"]
+                seen.append(frames)
+                if frames["window_fill"] == 1.0:
+                    break
+                time.sleep(0.05)
+            rows = client.get("/v1/stats", headers=H).json()["sessions"]
+            row = next(x for x in rows if x["id"] == sid)
+            assert row["window_fill"] == 1.0
+    finally:
+        player.stop()
+    fills = [f["window_fill"] for f in seen]
+    assert fills[-1] == 1.0 and fills == sorted(fills), fills
+    assert len({x for x in fills if 0 < x < 1}) >= 2, fills  # seen growing, not only full
+    for f in seen:  # the window holds what the model took: published ≤ held ≤ assembled
+        low, high = min(f["published"], window) / window, min(f["assembled"], window) / window
+        assert low - 1e-3 <= f["window_fill"] <= high + 1e-3, f

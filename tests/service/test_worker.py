@@ -16,7 +16,7 @@ from model.sampler import StreamingSampler as SessionSampler
 from service.models import untrained_model
 from service.scenes import flat_floor
 from service.wire import PublishedFrame
-from service.worker import ModelJob, ModelWorker
+from service.worker import ModelJob, ModelWorker, StridePolicy
 
 
 def _frame(k: int) -> AssembledFrame:
@@ -36,7 +36,9 @@ def _wait_for(out: list[PublishedFrame], n: int) -> None:
 def test_a_stride_one_backlog_goes_out_in_one_window_stamped_in_stage_order() -> None:
     model = untrained_model("tiny", seed=0)
     scene = flat_floor() if model.model.uses_scene else None
-    worker = ModelWorker(max_backlog=40, threads=1)
+    # The stride stays 1: a first window that pays for lazy set-up (torch alone in this process)
+    # must not raise it, or the late frame would wait for a second one.
+    worker = ModelWorker(max_backlog=40, threads=1, policy=StridePolicy(max_stride=1))
     out: list[PublishedFrame] = []
     threads_seen: list[int] = []
 
