@@ -105,6 +105,7 @@ def serve(
         log_level=settings.log_level,
         log_config=None,  # uvicorn's records go to our root handler (JSON option, rate limit)
         ws_max_size=settings.max_message_bytes,
+        ws_per_message_deflate=settings.ws_compression,
         ssl_certfile=str(settings.tls_certfile) if settings.tls_certfile else None,
         ssl_keyfile=str(settings.tls_keyfile) if settings.tls_keyfile else None,
         timeout_graceful_shutdown=5,

@@ -52,6 +52,10 @@ class Settings(BaseSettings):
     # Ingest messages per second each ingest socket may send (token bucket, a quarter second of
     # burst); the excess is dropped unparsed and counted (docs/protocol.md "Ingest").
     ingest_max_rate_hz: float = Field(default=480.0, gt=0, le=100_000)
+    # WebSocket permessage-deflate. Off: pose frames are floats that barely compress, and each
+    # subscriber's copy is compressed on its own (an eighth of the service's CPU at 8 sessions with
+    # 4 subscribers each, docs/service.md).
+    ws_compression: bool = False
     # Hub: per-subscriber queue (latest frame wins past it) and the resume buffer.
     subscriber_queue: int = Field(default=8, ge=1)
     resume_frames: int = Field(default=300, ge=0)

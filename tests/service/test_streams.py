@@ -264,3 +264,23 @@ def _download(server: Server, name: str) -> bytes:
 
     with urllib.request.urlopen(f"{server.base}/v1/recordings/{name}", timeout=30) as r:
         return bytes(r.read())
+
+
+def test_sockets_are_not_compressed_by_default(server: Server) -> None:
+    """A client offers permessage-deflate (websockets does by default); the service declines it:
+    compressing every subscriber's copy of every float frame cost an eighth of its CPU."""
+    rest = server.rest()
+    sid = rest.create_session({"source": "ingest:"})["id"]
+
+    async def extensions() -> list[str | None]:
+        got = []
+        for url in (rest.ws_url(sid), rest.ws_url(sid, "ingest")):
+            async with connect(url) as ws:
+                assert ws.response is not None
+                got.append(ws.response.headers.get("Sec-WebSocket-Extensions"))
+        return got
+
+    try:
+        assert asyncio.run(extensions()) == [None, None]
+    finally:
+        rest.delete_session(sid)
