@@ -56,6 +56,7 @@ import sys
 import tempfile
 import time
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -105,12 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         duration_s=round(time.monotonic() - t_run, 1),
         loadavg_after=[round(x, 2) for x in os.getloadavg()],
     )
-    text = json.dumps(result, indent=1)
-    if args.out:
-        args.out.write_text(text + "\n")
-        _log(f"wrote {args.out}")
-    else:
-        print(text)
+    emit(result, args.out, _log)
     return 0
 
 
@@ -404,6 +400,16 @@ def _setting(text: str) -> tuple[str, str]:
     if not sep or not key.strip():
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
     return f"S2STREAM_{key.strip().upper()}", value
+
+
+def emit(result: dict[str, Any], out: Path | None, log: Callable[[str], None]) -> None:
+    """The benchmark's JSON into `out`, or on stdout when none is given."""
+    text = json.dumps(result, indent=1)
+    if out:
+        out.write_text(text + "\n")
+        log(f"wrote {out}")
+    else:
+        print(text)
 
 
 def _log(msg: str) -> None:

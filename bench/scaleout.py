@@ -22,7 +22,6 @@ long Serve took until every replica answered again.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import sys
@@ -37,7 +36,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bench.latency import int_list, positive  # noqa: E402
+from bench.latency import emit, int_list, positive  # noqa: E402
 from bench.latency_inputs import BenchInput, make_inputs  # noqa: E402
 from bench.latency_level import LevelRun, Player, Timing, run_level  # noqa: E402
 from bench.latency_report import stats  # noqa: E402
@@ -62,12 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         serve.shutdown()
         ray.shutdown()
-    text = json.dumps(result, indent=1)
-    if args.out:
-        args.out.write_text(text + "\n")
-        _log(f"wrote {args.out}")
-    else:
-        print(text)
+    emit(result, args.out, _log)
     return 0
 
 
