@@ -162,7 +162,7 @@ async def _level(
                 continue
             s = SessionRun(i, inp, seed, created["id"], (time.monotonic_ns() - t_post) / 1e6)
             run.sessions.append(s)
-            subscribers.append(asyncio.create_task(_subscribe(rest.ws_url(s.session_id), s.frames)))
+            subscribers.append(asyncio.create_task(subscribe(rest.ws_url(s.session_id), s.frames)))
         t_all = time.monotonic()
         await _sleep_until(t_all + timing.warmup_s - timing.probe_s - 0.5)
         await _probes(server, run, start=True)
@@ -189,9 +189,15 @@ async def _sleep_until(t: float) -> None:
     await asyncio.sleep(max(0.0, t - time.monotonic()))
 
 
-async def _subscribe(url: str, log: FrameLog) -> None:
+async def subscribe(url: str, log: FrameLog, *, from_start: bool = False) -> None:
+    """Every frame of one binary stream (world positions) into `log`, until it closes;
+    `from_start`: from seq 0 on (the session's resume buffer), not only frames sent after the
+    handshake."""
+    stream = PoseStream(url, format="binary", positions=True, reconnect=False)
+    if from_start:
+        stream.last_seq = -1  # the handshake then asks for from_seq=0
     try:
-        async with PoseStream(url, format="binary", positions=True, reconnect=False) as stream:
+        async with stream:
             seen = 0
             async for f in stream:
                 now = time.monotonic_ns()

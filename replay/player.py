@@ -153,6 +153,11 @@ class Player:
     def stop(self) -> None:
         self._stop.set()
 
+    @property
+    def finished(self) -> bool:
+        """Started and done: every payload it will ever send is in the sink (or it failed)."""
+        return self._thread is not None and not self._thread.is_alive()
+
     def join(self, timeout_s: float | None = None) -> bool:
         if self._thread is not None:
             self._thread.join(timeout_s)

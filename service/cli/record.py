@@ -4,6 +4,7 @@ s2stream record hid://1209:0007 --out session.mcap --duration 30
 s2stream replay session.mcap --as serial --speed 1 --loop      # prints the pty to open
 s2stream replay session.mcap --as hid                          # plays into the real driver
 s2stream data to-recording 02_01.amc.gz --asf 02.asf --out walk.mcap --rate 90 --noise 0.002
+s2stream data to-recording walk.bvh --out walk-head-loss.mcap --bursts head:0.5@2
 """
 
 from __future__ import annotations
@@ -69,8 +70,9 @@ def register_data_commands(cmds: argparse._SubParsersAction) -> None:
         "to-recording",
         help="make a tracker recording (.mcap) from a mocap file",
         description="Retarget a mocap file onto SMPL-22 and write what head and wrist trackers "
-        "would have sent: device-rate samples with optional noise, receive jitter and "
-        "dropouts (seeded), the assembled frames, and the ground-truth SMPL motion.",
+        "would have sent: device-rate samples with optional noise, receive jitter, "
+        "dropouts (seeded) and bursts of silence, the assembled frames, and the ground-truth "
+        "SMPL motion.",
     )
     p.add_argument("file", type=Path, metavar="FILE", help="mocap file: .bvh[.gz], .amc[.gz], .npz")
     p.add_argument("--asf", type=Path, default=None, help="ASF skeleton of an .amc file")
@@ -81,6 +83,15 @@ def register_data_commands(cmds: argparse._SubParsersAction) -> None:
     p.add_argument("--jitter", type=_non_negative, default=0.0, help="receive jitter, ms")
     p.add_argument("--latency", type=_non_negative, default=2.0, help="transport latency, ms")
     p.add_argument("--dropouts", type=_non_negative, default=0.0, help="sample loss probability")
+    p.add_argument(
+        "--bursts",
+        action="append",
+        default=[],
+        metavar="ROLE:WIDTH@PERIOD[+START]",
+        help="a tracker silent (no samples) for WIDTH s every PERIOD s from START s (default 1), "
+        "in clip time, e.g. head:0.5@2 or left_hand:0.2@2+0; ROLE: head, left_hand (left), "
+        "right_hand (right); repeatable",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run_to_recording)
 
@@ -368,10 +379,12 @@ async def _played_and_drained(player: Any, src: Any, timeout_s: float = 2.0) -> 
 
 
 def run_to_recording(args: argparse.Namespace) -> int:
-    from replay.convert import ConvertOptions, convert_file
+    from replay.convert import Burst, ConvertOptions, convert_file
 
     if args.out.suffix != ".mcap":
         raise ValueError(f"{args.out}: the recording must be an .mcap file")
+    # Parsed here, not by argparse, so a bad spec is one `s2stream: error:` line (exit 2).
+    bursts = tuple(Burst.parse(text) for text in args.bursts)
     opts = ConvertOptions(
         rate_hz=args.rate,
         position_noise_m=args.noise,
@@ -380,10 +393,12 @@ def run_to_recording(args: argparse.Namespace) -> int:
         latency_ms=args.latency,
         dropout=args.dropouts,
         seed=args.seed,
+        bursts=bursts,
     )
     res = convert_file(args.file, args.out, opts, asf=args.asf, version=__version__)
+    silenced = f", {res.silenced} of them in bursts" if bursts else ""
     print(
-        f"{args.out}: {res.samples} samples ({res.dropped} dropped) at {args.rate:g} Hz, "
+        f"{args.out}: {res.samples} samples ({res.dropped} dropped{silenced}) at {args.rate:g} Hz, "
         f"{res.frames} frames, {res.ground_truth} ground-truth poses, {res.duration_s:.2f} s"
     )
     return 0

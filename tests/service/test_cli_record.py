@@ -173,3 +173,18 @@ def test_record_progress_rewrites_one_line_on_a_terminal(tty: bool) -> None:
     else:
         assert text.splitlines() == expected
     assert progress.connected
+
+
+def test_to_recording_bursts(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "bursts.mcap"
+    walk = [str(CMU / "02_01.amc.gz"), "--asf", str(CMU / "02.asf"), "--out", str(out)]
+    args = ["data", "to-recording", *walk, "--bursts", "head:0.5@2", "--bursts", "left:0.2@1+0"]
+    assert main(args) == 0
+    assert "of them in bursts" in capsys.readouterr().out
+    rec = read_recording(out)
+    assert rec.session is not None
+    assert rec.session.config["converter"]["bursts"] == ["head:0.5@2+1", "left_hand:0.2@1+0"]
+    for bad, why in (("head:0.5", "expected ROLE:WIDTH@PERIOD"), ("hips:1@2", "unknown role")):
+        assert main(["data", "to-recording", *walk, "--bursts", bad]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("s2stream: error: bad burst") and why in err and "\n" not in err
