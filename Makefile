@@ -18,8 +18,8 @@ demo: $(STAMP)
 	$(BIN)/s2stream demo
 
 lint: $(STAMP)
-	$(BIN)/ruff check service drivers model replay tests bench research
-	$(BIN)/ruff format --check service drivers model replay tests bench research
+	$(BIN)/ruff check service drivers model replay recipes tests bench research
+	$(BIN)/ruff format --check service drivers model replay recipes tests bench research
 	$(BIN)/mypy
 
 unit: $(STAMP)

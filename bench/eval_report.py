@@ -44,7 +44,7 @@ from model.evaluate import (
 from model.scene import Scene
 
 SETS = ("bandai", "cmu")
-ABLATION_OVERRIDES = {"prior.temperature": 0.0}
+ABLATION_OVERRIDES = {"temperature": 0.0}
 # (metric key, column title with unit) of the report's main tables.
 COLUMNS = (
     ("mpjre_deg", "MPJRE (°)"),
@@ -94,13 +94,13 @@ def variants(args: argparse.Namespace) -> list[Variant]:
     out.append(Variant(f"baseline@stride{n}", "baseline.pt", "streaming", ablate))
     out.append(Variant("baseline-no-hand-alignment", "baseline.pt", "streaming",
                        InferenceSettings(n, overrides={"align_hands": False})))  # fmt: skip
-    # The ablation files predate prior.temperature: they sample as the shipped model does.
+    # The ablation files predate the temperature setting: they sample as the shipped model does.
     short = InferenceSettings(n, overrides=dict(ABLATION_OVERRIDES))
     for name in ("full-200", "no-scene-200", "no-pae-200"):
         out.append(Variant(name, f"ablations/{name}.pt", "streaming", short))
     # The shift check with the floor read from the scene (the default) and without it (the
     # learned scene feature alone).
-    no_anchor = InferenceSettings(n, overrides={"scene.floor_anchor": False})
+    no_anchor = InferenceSettings(n, overrides={"floor_anchor": False})
     shift_sets = tuple(args.shift_sets)
     out.append(Variant(f"full@stride{n}-no-anchor", "s2fusion.pt", "streaming", no_anchor,
                        0.0, shift_sets))  # fmt: skip
@@ -128,10 +128,10 @@ SWITCHES = (
 def _switch_rows(checkpoint: Path, stride: int) -> list[Variant]:
     """One row per switch, flipped from the shipped setting: `no-X` where the model ships with
     X on, `with-X` where it ships with X off (all on when the checkpoint is missing)."""
-    cfg = load_checkpoint(checkpoint)[0].cfg if checkpoint.is_file() else None
+    sp = load_checkpoint(checkpoint)[0].sampling if checkpoint.is_file() else None
     rows = []
     for label, key in SWITCHES:
-        on = cfg is None or bool(reduce(getattr, key.split("."), cfg))
+        on = sp is None or bool(reduce(getattr, key.split("."), sp))
         rows.append(Variant(f"{'no' if on else 'with'}-{label}", "s2fusion.pt", "streaming",
                             InferenceSettings(stride, overrides={key: not on})))  # fmt: skip
     return rows
@@ -362,7 +362,7 @@ def worst_clips(run: dict[str, Any], k: int = 5) -> list[dict[str, Any]]:
 
 
 SETTING_KEYS = ("mode", "stride", "steps", "guidance", "guidance.penetration", "guidance.phase",
-                "use_prior", "scene.floor_anchor", "prior.temperature", "align_hands",
+                "use_prior", "floor_anchor", "temperature", "align_hands",
                 "align_feet", "world_offset_m", "seed")  # fmt: skip
 NOTE = (
     "Metrics: per-clip values averaged weighted by frame count; MPJRE is the geodesic angle; "
@@ -542,9 +542,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=1, help="torch threads per process")
     p.add_argument("--batch", type=int, default=32, help="windows per forward pass")
     p.add_argument("--seed", type=int, default=0, help="sampler and scene seed")
+    p.add_argument(
+        "--only", nargs="+", default=None, metavar="VARIANT",
+        help="run only these rows (their names in the report); the report covers the runs in OUT",
+    )  # fmt: skip
     p.add_argument("--quick", action="store_true", help="only the first --quick-clips per set")
     p.add_argument("--quick-clips", type=int, default=3, help="clips per set with --quick")
     args = p.parse_args(argv)
+    unknown = sorted(set(args.only or ()) - {v.name for v in variants(args)})
+    if unknown:
+        p.error(f"--only: unknown variant(s) {unknown}; see the report's row names")
     if "bandai" in args.sets and not args.bandai:
         p.error("--bandai is required for the bandai set (or leave it out of --sets)")
     if "cmu" in args.sets and args.cmu is None:
@@ -574,6 +581,8 @@ def main(argv: list[str] | None = None) -> int:
         cache = args.out / "ground_truth" / f"{set_name}.npz"
         ground_truth(files, cache)
         for v in variants(args):
+            if args.only is not None and v.name not in args.only:
+                continue
             ckpt = args.checkpoints / v.checkpoint
             if set_name not in v.sets:
                 continue

@@ -151,11 +151,11 @@ def quality(clips: list[Path], asf: Path, checkpoint: Path) -> dict[str, Any]:
     from model.evaluate import evaluate
 
     model, _ = load_checkpoint(checkpoint)
-    base = model.cfg
+    base = model.sampling
     out: dict[str, Any] = {"checkpoint": str(checkpoint), "clips": [c.name for c in clips]}
     runs: dict[str, Any] = {}
     for name, (on, kwargs) in VARIANTS.items():
-        model.cfg = dataclasses.replace(base, align_feet=on)
+        model.sampling = dataclasses.replace(base, align_feet=on)
         patched: Callable[..., Any] = functools.partial(foot_align.align_feet, **kwargs)
         t0 = time.perf_counter()
         with mock.patch("model.sampler.align_feet", patched):
@@ -171,7 +171,7 @@ def quality(clips: list[Path], asf: Path, checkpoint: Path) -> dict[str, Any]:
             "seconds": round(time.perf_counter() - t0, 1),
         }
         print(f"[foot_align] {name}: {runs[name]['overall']}", file=sys.stderr, flush=True)
-    model.cfg = base
+    model.sampling = base
     out["gt"] = {
         k: round(float(report["overall"][k]), 3)  # type: ignore[index]
         for k in ("gt_fs_mm", "gt_penetration_pct")

@@ -42,9 +42,11 @@ import torch
 from torch import Tensor
 
 from model.checkpoint import load_checkpoint
+from model.config import SamplerConfig
 from model.rotations import quat_to_matrix
 from model.runtime import RUNTIMES, WindowNets, make_nets
 from model.s2fusion import S2Fusion
+from model.sampler import with_sampling
 from model.signals import normalize_window, tracker_features
 
 REPO = Path(__file__).resolve().parents[1]
@@ -87,8 +89,7 @@ def demo_windows(model: S2Fusion, count: int) -> Tensor:
     for i in range(count):
         idx = order[10 * i : 10 * i + n]
         rot = quat_to_matrix(torch.from_numpy(quat[idx]))
-        yaw = model.cfg.remove_yaw
-        rot_n, pos_n, _ = normalize_window(rot, torch.from_numpy(pos[idx]), remove_yaw=yaw)
+        rot_n, pos_n, _ = normalize_window(rot, torch.from_numpy(pos[idx]))
         out.append(tracker_features(rot_n, pos_n, model.cfg.fps).float())
     return torch.stack(out)
 
@@ -127,10 +128,14 @@ class Case:
                 self.known_mask,
                 gens,
                 scene_feature=self.scene,
-                steps=1,
-                guidance=False,
+                sampling=one_step(model),
                 nets=nets,
             )
+
+
+def one_step(model: S2Fusion) -> SamplerConfig:
+    """The service's sampling: one step, no guidance."""
+    return with_sampling(model.sampling, steps=1, guidance=False)
 
 
 def make_case(model: S2Fusion, windows: Tensor, batch: int, stride: int, threads: int) -> Case:
@@ -142,7 +147,7 @@ def make_case(model: S2Fusion, windows: Tensor, batch: int, stride: int, threads
     gens = [torch.Generator().manual_seed(SEED + 100 + i) for i in range(batch)]
     with torch.inference_mode():  # the known frames: what eager torch makes of the window
         known = model.sample(
-            features, None, blank, empty, gens, scene_feature=scene, steps=1, guidance=False
+            features, None, blank, empty, gens, scene_feature=scene, sampling=one_step(model)
         )
     mask = torch.zeros(batch, n, dtype=torch.bool)
     mask[:, : n - stride] = True

@@ -27,7 +27,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from model.config import get_config
 from model.rotations import quat_to_matrix
 from model.s2fusion import S2Fusion
-from model.sampler import StreamingSampler
+from model.sampler import StreamingSampler, with_sampling
 from model.scene import Scene, crop_scene
 from model.signals import normalize_window, tracker_features
 
@@ -105,15 +105,17 @@ def count_flops(fn: Callable[[], object]) -> int:
 
 def bench_config(name: str, reps: int, scene: Scene, peak: dict[int, float]) -> dict[str, object]:
     torch.manual_seed(0)
-    model = S2Fusion(get_config(name)).eval()
+    run = get_config(name)
+    model = S2Fusion(run.model, run.sampler).eval()
     features, points = window_inputs(model, scene)
     with torch.no_grad():
         feature = model.encode_scene(points)
 
     def window(steps: int, guided: bool) -> Callable[[], object]:
         gen = torch.Generator().manual_seed(0)
+        sp = with_sampling(model.sampling, steps=steps, guidance=guided)
         return lambda: model.sample(
-            features, points, generator=gen, scene_feature=feature, steps=steps, guidance=guided
+            features, points, generator=gen, scene_feature=feature, sampling=sp
         )
 
     cases = [(k, g) for k in STEPS for g in (False, True)]
@@ -149,9 +151,10 @@ def bench_config(name: str, reps: int, scene: Scene, peak: dict[int, float]) -> 
 def bench_streaming(name: str, scene: Scene, frames: int) -> dict[str, object]:
     """Whole sampler runs at the config's own stride and K, guidance on."""
     torch.manual_seed(0)
-    model = S2Fusion(get_config(name)).eval()
+    run = get_config(name)
+    model = S2Fusion(run.model, run.sampler).eval()
     pos, quat = walking_trackers(frames)
-    out: dict[str, object] = {"stride": model.cfg.stride, "steps": model.cfg.diffusion.steps}
+    out: dict[str, object] = {"stride": model.sampling.stride, "steps": model.sampling.steps}
     for threads in THREADS:
         torch.set_num_threads(threads)
         sampler = StreamingSampler(model, scene, seed=0)
@@ -161,7 +164,7 @@ def bench_streaming(name: str, scene: Scene, frames: int) -> dict[str, object]:
             published = sampler.push(pos[t], quat[t])
             if published:
                 run_ms.append((time.perf_counter() - t0) * 1e3)
-        budget = 1e3 * model.cfg.stride / model.cfg.fps
+        budget = 1e3 * model.sampling.stride / model.cfg.fps
         out[str(threads)] = {
             **_stats(run_ms[1:] or run_ms),  # the first run also fills the scene cache
             "runs": len(run_ms),
@@ -192,7 +195,7 @@ def main() -> None:
             "load_avg_1m": round(os.getloadavg()[0], 2),
         },
         "matmul": {"n": MATMUL_N, "gflops_by_threads": peak},
-        "window": get_config("realtime").window,
+        "window": get_config("realtime").model.window,
         "configs": {
             "realtime": bench_config("realtime", args.reps_realtime, scene, peak),
             "paper": bench_config("paper", args.reps_paper, scene, peak),

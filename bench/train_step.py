@@ -30,7 +30,7 @@ import torch
 
 from model.augment import RECIPE, Augmentation
 from model.baseline import Baseline
-from model.config import S2FusionConfig, get_config, with_overrides
+from model.config import RunConfig, TrainConfig, get_config, with_overrides
 from model.dataset import WindowDataset, build_cache
 from model.s2fusion import S2Fusion
 from model.scene_encoder import SceneEncoder
@@ -49,12 +49,15 @@ def median_s(fn: Callable[[], object], reps: int) -> float:
     return round(statistics.median(times), 4)
 
 
-def step_fn(model: torch.nn.Module, part: str, batch: object) -> Callable[[], object]:
+def step_fn(
+    model: torch.nn.Module, part: str, batch: object, tc: TrainConfig
+) -> Callable[[], object]:
     params = list(model.parameters())
     opt = torch.optim.AdamW(params, lr=1e-4)
 
     def step() -> None:
-        loss = model.loss(batch) if part == "baseline" else model.loss(part, batch)  # type: ignore[operator]
+        args = (batch, tc) if part == "baseline" else (part, batch, tc)
+        loss = model.loss(*args)  # type: ignore[operator]
         opt.zero_grad()
         loss[0].backward()
         opt.step()
@@ -75,13 +78,13 @@ def main() -> int:
     aug = Augmentation.from_train(with_overrides(cfg, list(RECIPE)).train)
     with tempfile.TemporaryDirectory() as tmp:
         cache = build_cache(args.data, tmp, log=lambda m: print(m, file=sys.stderr))
-    ds = WindowDataset(cache, cfg, val_fraction=0.0)
+    ds = WindowDataset(cache, cfg.model, val_fraction=0.0)
     rng = np.random.default_rng(0)
     out: dict[str, object] = {
         "config": cfg.name,
         "batch": args.batch,
-        "window": cfg.window,
-        "scene_points": cfg.scene.n_points,
+        "window": cfg.model.window,
+        "scene_points": cfg.model.scene.n_points,
         "clips": cache.num_clips,
         "frames": cache.num_frames,
         "augmentation": list(RECIPE),
@@ -100,7 +103,7 @@ def main() -> int:
 
 
 def _measure(
-    cfg: S2FusionConfig,
+    cfg: RunConfig,
     ds: WindowDataset,
     aug: Augmentation,
     rng: np.random.Generator,
@@ -116,20 +119,21 @@ def _measure(
             make = partial(ds.sample, "train", bs, rng, scene=scene, augmentation=a)
             build[key] = median_s(make, reps)
     res["batch_build_s"] = build
-    enc = SceneEncoder.from_config(cfg.scene).eval()
-    one = torch.randn(1, cfg.scene.n_points, 3)
+    enc = SceneEncoder.from_config(cfg.model.scene).eval()
+    one = torch.randn(1, cfg.model.scene.n_points, 3)
     with torch.no_grad():
         res["scene_encode_b1_ms"] = round(1000 * median_s(partial(enc, one), reps), 2)
     batch = ds.sample("train", bs, rng, augmentation=aug)
-    model = S2Fusion(cfg)
+    model = S2Fusion(cfg.model, cfg.sampler)
     step: dict[str, float] = {}
     for part in ("pae", "prior", "denoiser"):
-        step[part] = median_s(step_fn(model, part, batch), reps)
-    step["baseline"] = median_s(step_fn(Baseline(cfg), "baseline", batch), reps)
+        step[part] = median_s(step_fn(model, part, batch, cfg.train), reps)
+    base = Baseline(cfg.model, cfg.sampler)
+    step["baseline"] = median_s(step_fn(base, "baseline", batch, cfg.train), reps)
     res["step_s"] = step
     per_step: dict[str, dict[str, float]] = {}
     for part in PARTS:
-        kind = "scene" if part == "denoiser" and cfg.use_scene else "noscene"
+        kind = "scene" if part == "denoiser" and cfg.model.use_scene else "noscene"
         per_step[part] = {
             name: round(build[f"{kind}_{name}"] + step[part], 4) for name in ("plain", "augmented")
         }

@@ -8,9 +8,9 @@ import torch
 from torch import Tensor, nn
 
 from model.batch import Batch
-from model.config import FEATURE_DIM, MOTION_DIM, S2FusionConfig
+from model.config import FEATURE_DIM, MOTION_DIM, ModelConfig, SamplerConfig, TrainConfig
 from model.diffusion import Generators
-from model.guidance import HEAD_POS, motion_to_joints
+from model.guidance import HEAD_POS, fk_positions, motion_to_joints
 from model.layers import frame_positions, masked_mean, transformer_stack
 from model.skeleton import load_body
 
@@ -21,10 +21,13 @@ class Baseline(nn.Module):
     feat_mean: Tensor
     feat_std: Tensor
 
-    def __init__(self, cfg: S2FusionConfig) -> None:
+    def __init__(self, cfg: ModelConfig, sampling: SamplerConfig | None = None) -> None:
+        """sampling: the sampler's defaults for these weights (a checkpoint's sampler section)."""
         super().__init__()
         cfg.validate()
         self.cfg = cfg
+        self.sampling = SamplerConfig() if sampling is None else sampling
+        self.sampling.check_for(cfg)
         b = cfg.baseline
         self.embed = nn.Linear(FEATURE_DIM, b.d_model)
         self.encoder = transformer_stack(
@@ -48,15 +51,14 @@ class Baseline(nn.Module):
         x = x + frame_positions(x.shape[1], x.shape[2], x.device)
         return self.out(self.encoder(x))
 
-    def loss(self, batch: Batch) -> tuple[Tensor, dict[str, float]]:
+    def loss(self, batch: Batch, tc: TrainConfig) -> tuple[Tensor, dict[str, float]]:
         """Rotation regression + FK geometric loss (pelvis-relative joints)."""
         pred = self.predict(batch.features)
         rec = masked_mean((pred - batch.motion).square(), batch.mask)
-        zero = torch.zeros_like(batch.root)
-        fk_pred = motion_to_joints(pred, zero, self.offsets)[1]
-        fk_true = motion_to_joints(batch.motion, zero, self.offsets)[1]
+        fk_pred = fk_positions(pred, self.offsets)
+        fk_true = fk_positions(batch.motion, self.offsets)
         fk = masked_mean((fk_pred - fk_true).square(), batch.mask)
-        total = self.cfg.train.w_rec * rec + self.cfg.train.w_fk * fk
+        total = tc.w_rec * rec + tc.w_fk * fk
         return total, {"rec": float(rec.detach()), "fk": float(fk.detach())}
 
     # The sampler interface (see model.sampler.WindowModel): no scene, known frames kept as given.
@@ -77,11 +79,11 @@ class Baseline(nn.Module):
         generator: Generators = None,
         *,
         scene_feature: Tensor | None = None,
-        steps: int | None = None,
-        guidance: bool = True,
+        sampling: SamplerConfig | None = None,
         valid: Tensor | None = None,
     ) -> Tensor:
-        # `valid` is not used: the regressor trains attending padded frames (its loss skips them).
+        # `sampling` has nothing for a regressor. `valid` is not used: the regressor trains
+        # attending padded frames (its loss skips them).
         with torch.no_grad():
             pred = self.predict(features)
         if known is not None and known_mask is not None:

@@ -43,13 +43,19 @@ from model.augment import (
     warp_times,
 )
 from model.batch import Batch
-from model.config import S2FusionConfig
+from model.config import ModelConfig
 from model.data.readers import find_mocap_files, read_mocap
 from model.data.retarget import retarget
-from model.rotations import matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix, rot6d_to_quat
+from model.rotations import (
+    matrix_to_rot6d,
+    quat_to_matrix,
+    rot6d_to_matrix,
+    rot6d_to_quat,
+    yaw_matrix,
+)
 from model.scene import crop_scene
 from model.scene_synthesis import SynthesisConfig, synthesize_scene
-from model.signals import normalize_window, tracker_features, trackers_from_fk, yaw_matrix
+from model.signals import normalize_window, tracker_features, trackers_from_fk
 from model.skeleton import NUM_JOINTS, load_body
 from model.skeleton_torch import forward_kinematics
 
@@ -307,7 +313,7 @@ class WindowDataset:
     def __init__(
         self,
         cache: MotionCache,
-        cfg: S2FusionConfig,
+        cfg: ModelConfig,
         *,
         val_fraction: float = 0.1,
         seed: int = 0,
@@ -415,19 +421,13 @@ class WindowDataset:
         t_rot, t_pos = trackers_from_fk(g_rot, joints)
         if aug is not None and aug.trackers:
             t_rot, t_pos = aug.corrupt_trackers(t_rot, t_pos, rng)
-        rot_n, pos_n, wf = normalize_window(t_rot, t_pos, remove_yaw=cfg.remove_yaw)
+        rot_n, pos_n, wf = normalize_window(t_rot, t_pos)
         features = tracker_features(rot_n, pos_n, cfg.fps)
         joints_n = joints - wf.origin[:, None, None, :]
         root_rot = g_rot[:, :, 0]
         scene_pts = None
         if points is not None:
             scene_pts = torch.from_numpy(np.stack(points)) - wf.origin[:, None, :]
-        if wf.yaw is not None:
-            inv = yaw_matrix(-wf.yaw)
-            joints_n = (inv[:, None, None] @ joints_n.unsqueeze(-1)).squeeze(-1)
-            root_rot = inv[:, None] @ root_rot
-            if scene_pts is not None:
-                scene_pts = (inv[:, None] @ scene_pts.unsqueeze(-1)).squeeze(-1)
         local = torch.cat([root_rot[:, :, None], local[:, :, 1:]], dim=2)
         motion = matrix_to_rot6d(local).reshape(*mask.shape, -1)
         return Batch(
@@ -512,14 +512,6 @@ class WindowDataset:
                 )
             )
         return yaw, dy, points
-
-    def motion_stats(
-        self, rng: np.random.Generator, windows: int = 512
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean and std (132,) of the window-frame motion over random augmented training
-        windows (valid frames only)."""
-        m = torch.cat([b.motion[b.mask] for b in self._stat_batches(rng, windows)])
-        return m.mean(0), m.std(0)
 
     def feature_stats(
         self, rng: np.random.Generator, windows: int = 512

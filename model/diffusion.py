@@ -72,14 +72,6 @@ class Diffusion:
         a, s = self._coef(t, x0)
         return a * x0 + s * noise
 
-    def fuse(self, x_t: Tensor, t: Tensor, g: Tensor, s: float) -> Tensor:
-        """c·x̃ + (1 − c)·g with x̃ = x_t/√ᾱ_t = x₀ + σ_t ε, σ_t² = (1 − ᾱ_t)/ᾱ_t and
-        c = s²/(s² + σ_t²): the Gaussian fusion of x̃ with an estimate g that errs by s."""
-        a, _ = self._coef(t, x_t)
-        var = (1.0 - a.square()) / a.square()
-        c = s**2 / (s**2 + var)
-        return c * (x_t / a) + (1.0 - c) * g
-
     def sample_t(
         self,
         batch: int,
@@ -100,8 +92,8 @@ class Diffusion:
         predict: Predictor,
         x_init: Tensor,
         *,
-        steps: int | None = None,
-        t_start: int | None = None,
+        steps: int,
+        t_start: int,
         guidance: GuidanceLoss | None = None,
         eta: float = 1.0,
         known: Tensor | None = None,
@@ -111,8 +103,7 @@ class Diffusion:
     ) -> Tensor:
         """Algorithm 1 from x_init (B, N, D); known (B, N, D) with known_mask (B, N) bool;
         noise_init=False takes x_init itself as x at t_start (else it is noised there first)."""
-        k = self.cfg.steps if steps is None else steps
-        t0 = self.cfg.t_start if t_start is None else t_start
+        k, t0 = steps, t_start
         if not (0 < t0 < self.timesteps and 1 <= k <= t0):
             raise ValueError(f"need 0 < t_start < {self.timesteps} and 1 <= steps <= t_start")
         if (known is None) != (known_mask is None):

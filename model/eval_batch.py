@@ -1,12 +1,13 @@
 """Evaluation inference: the settings of a run and many clips' samplers batched in lockstep.
 
-`InferenceSettings` are what an evaluation may change on a loaded checkpoint without retraining
-(stride, diffusion steps, guidance, and the `--set` overrides of the config); `apply` puts them
-on the model. `run_batched` drives one `StreamingSampler` per clip exactly as `run_offline` does
-(push frame by frame, run a window whenever `stride` frames are pending, flush at the end), but
-steps up to `batch` clips together and puts their due windows through ONE `sample_batch` call,
-as the service's worker does. Every clip keeps its own sampler and seed, so its frames are
-the ones `run_offline` gives it alone (up to the rounding of batched matrix products).
+`InferenceSettings` are what an evaluation may change on a loaded checkpoint without retraining:
+stride, diffusion steps, guidance, and overrides of any `SamplerConfig` setting (`--set`);
+`apply` puts them on the model's sampling defaults. `run_batched` drives one `StreamingSampler`
+per clip exactly as `run_offline` does (push frame by frame, run a window whenever `stride`
+frames are pending, flush at the end), but steps up to `batch` clips together and puts their due
+windows through ONE `sample_batch` call, as the service's worker does. Every clip keeps its own
+sampler and seed, so its frames are the ones `run_offline` gives it alone (up to the rounding of
+batched matrix products).
 """
 
 from __future__ import annotations
@@ -14,11 +15,12 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from model.body_scale import BodyScale, StatureEstimator
-from model.config import S2FusionConfig
+from model.config import SamplerConfig, with_values
 from model.sampler import (
     OfflineResult,
     PoseFrame,
@@ -28,111 +30,51 @@ from model.sampler import (
     WindowRequest,
     collect_frames,
     sample_batch,
+    with_sampling,
 )
 from model.scene import Scene
-
-# `--set KEY=VALUE`: the config fields an evaluation may override (inference-only switches).
-OVERRIDE_KEYS = (
-    "use_prior",
-    "guidance.penetration",
-    "guidance.phase",
-    "diffusion.steps",
-    "stride",
-    "scene.floor_anchor",
-    "prior.temperature",
-    "align_hands",
-    "align_feet",
-)
-_BOOL_WORDS = {"true": True, "on": True, "1": True, "false": False, "off": False, "0": False}
 
 
 @dataclass(frozen=True)
 class InferenceSettings:
-    """stride/steps None: the checkpoint config's; guidance False turns both losses off."""
+    """stride/steps None: the checkpoint's; guidance False turns both losses off; overrides:
+    `SamplerConfig` settings by dotted key (`{"align_hands": False, "guidance.phase": True}`)."""
 
     stride: int | None = None
     steps: int | None = None
     guidance: bool = True
-    overrides: dict[str, bool | int | float] = field(default_factory=dict)
+    overrides: dict[str, Any] = field(default_factory=dict)
 
 
 DEFAULT_SETTINGS = InferenceSettings()
 
 
-def parse_overrides(items: Sequence[str]) -> dict[str, bool | int | float]:
-    """`["use_prior=false", "stride=30"]` → typed values; unknown keys or bad values: ValueError."""
-    out: dict[str, bool | int | float] = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        key, raw = key.strip(), raw.strip()
-        if not sep or key not in OVERRIDE_KEYS:
-            raise ValueError(
-                f"--set {item!r}: expected KEY=VALUE with KEY one of {', '.join(OVERRIDE_KEYS)}"
-            )
-        if key == "prior.temperature":
-            try:
-                out[key] = float(raw)
-            except ValueError:
-                raise ValueError(f"--set {item!r}: {key} needs a number") from None
-        elif key in ("diffusion.steps", "stride"):
-            try:
-                out[key] = int(raw)
-            except ValueError:
-                raise ValueError(f"--set {item!r}: {key} needs an integer") from None
-        else:
-            if raw.lower() not in _BOOL_WORDS:
-                raise ValueError(f"--set {item!r}: {key} needs true/false (or on/off, 1/0)")
-            out[key] = _BOOL_WORDS[raw.lower()]
-    return out
+def sampling_for(base: SamplerConfig, settings: InferenceSettings) -> SamplerConfig:
+    """`base` with the settings' overrides, then its stride, steps and guidance switch."""
+    over = with_values(base, settings.overrides)
+    return with_sampling(
+        over, stride=settings.stride, steps=settings.steps, guidance=settings.guidance
+    )
 
 
 def apply(model: WindowModel, settings: InferenceSettings) -> dict[str, object]:
-    """Put the overrides on `model.cfg` (a replaced, re-validated config) and return the
-    settings the run will use, resolved against the config (for the report)."""
-    cfg = model.cfg
-    o = settings.overrides
-    new = dataclasses.replace(
-        cfg,
-        use_prior=bool(o.get("use_prior", cfg.use_prior)),
-        align_hands=bool(o.get("align_hands", cfg.align_hands)),
-        align_feet=bool(o.get("align_feet", cfg.align_feet)),
-        stride=int(o.get("stride", cfg.stride)),
-        guidance=dataclasses.replace(
-            cfg.guidance,
-            penetration=bool(o.get("guidance.penetration", cfg.guidance.penetration)),
-            phase=bool(o.get("guidance.phase", cfg.guidance.phase)),
-        ),
-        diffusion=dataclasses.replace(
-            cfg.diffusion, steps=int(o.get("diffusion.steps", cfg.diffusion.steps))
-        ),
-        prior=dataclasses.replace(
-            cfg.prior, temperature=float(o.get("prior.temperature", cfg.prior.temperature))
-        ),
-        scene=dataclasses.replace(
-            cfg.scene, floor_anchor=bool(o.get("scene.floor_anchor", cfg.scene.floor_anchor))
-        ),
-    )  # dataclasses.replace runs __post_init__: a bad value fails here, naming the field
-    model.cfg = new
-    diffusion = getattr(model, "diffusion", None)
-    if diffusion is not None:  # S2Fusion's Diffusion keeps its own copy (only `steps` differs)
-        diffusion.cfg = new.diffusion
-    return resolved(new, settings)
+    """Put the settings on the model's sampling defaults (checked against the model) and return
+    the sampling the run will use, for the report."""
+    sampling = sampling_for(model.sampling, settings)
+    sampling.check_for(model.cfg)
+    model.sampling = sampling
+    return resolved(model, settings)
 
 
-def resolved(cfg: S2FusionConfig, settings: InferenceSettings) -> dict[str, object]:
-    stride = cfg.stride if settings.stride is None else settings.stride
-    steps = cfg.diffusion.steps if settings.steps is None else settings.steps
+def resolved(model: WindowModel, settings: InferenceSettings) -> dict[str, object]:
+    """What a run with `settings` samples with (the model's sampling defaults under them)."""
+    sp = sampling_for(model.sampling, settings)
+    flat = {k: v for k, v in dataclasses.asdict(sp).items() if k != "guidance"}
+    flat.update({f"guidance.{k}": v for k, v in dataclasses.asdict(sp.guidance).items()})
     return {
-        "stride": stride,
-        "steps": steps,
+        **flat,
+        "floor_anchor": sp.floor_anchor and model.uses_scene,
         "guidance": settings.guidance,
-        "use_prior": cfg.use_prior,
-        "guidance.penetration": cfg.guidance.penetration and settings.guidance,
-        "guidance.phase": cfg.guidance.phase and settings.guidance,
-        "scene.floor_anchor": cfg.scene.floor_anchor and cfg.use_scene,
-        "prior.temperature": cfg.prior.temperature,
-        "align_hands": cfg.align_hands,
-        "align_feet": cfg.align_feet,
         "overrides": dict(settings.overrides),
     }
 
@@ -207,13 +149,7 @@ def _sampler(
     if len(pos) == 0:
         raise ValueError("a clip with no frames")
     return StreamingSampler(
-        model,
-        job.scene,
-        seed=seed,
-        stride=settings.stride,
-        guidance=settings.guidance,
-        steps=settings.steps,
-        body=job.body,
+        model, job.scene, sampling_for(model.sampling, settings), seed=seed, body=job.body
     )
 
 

@@ -318,7 +318,7 @@ def evaluate(
     if not files:
         raise ValueError(f"no mocap files under {[str(p) for p in paths]}")
     clips = [load_ground_truth(f, model.cfg.fps, asf) for f in files]
-    used = resolved(model.cfg, settings)
+    used = resolved(model, settings)
     if mode == "offline":
         used["stride"] = model.cfg.window
 

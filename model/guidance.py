@@ -36,6 +36,12 @@ def motion_to_joints(motion: Tensor, head_pos: Tensor, offsets: Tensor) -> tuple
     return g_rot, joints + root[..., None, :]
 
 
+def fk_positions(motion: Tensor, offsets: Tensor) -> Tensor:
+    """Joint positions at zero head position (geometric losses compare shapes, not placement)."""
+    zero = torch.zeros(*motion.shape[:-1], 3, dtype=motion.dtype, device=motion.device)
+    return motion_to_joints(motion, zero, offsets)[1]
+
+
 def penetration_loss(joints: Tensor, scene_points: Tensor, k: int, radius: float) -> Tensor:
     """Eq. 12 for joints (B, N, 22, 3) against scene points (B, P, 3), summed over the batch."""
     j = joints[..., list(CONTACT_JOINTS), :].flatten(1, 2)  # (B, N*4, 3)

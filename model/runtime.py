@@ -22,6 +22,7 @@ warm-up here (dynamo compiles under its own lock should a later call need anothe
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import importlib.util
 import json
@@ -256,7 +257,7 @@ class GraphNets:
 
     def prior_decode(self, z: Tensor, cond: Tensor, start: int) -> Tensor:
         if self._prior is None:
-            raise ValueError("this model has no prior (use_prior false): nothing to decode")
+            raise ValueError("this runtime was built without the prior's graph: nothing to decode")
         out: Tensor = self._prior(self._rows(start, cond), z, cond)
         return zero_head(out, start)
 
@@ -283,8 +284,7 @@ def _graphs(model: S2Fusion) -> dict[str, nn.Module]:
     graphs: dict[str, nn.Module] = {}
     if model.cfg.use_pae:
         graphs["condition"] = ConditionGraph(model)
-    if model.cfg.use_prior:
-        graphs["prior_decode"] = PriorDecodeGraph(model.prior)
+    graphs["prior_decode"] = PriorDecodeGraph(model.prior)
     graphs["denoise"] = DenoiseGraph(model.denoiser)
     return graphs
 
@@ -407,7 +407,7 @@ def graph_key(model: S2Fusion, name: str) -> str:
     weights = weights_hash(model.state_dict())
     build = hashlib.sha256()
     for part in (
-        json.dumps(model.cfg.to_dict(), sort_keys=True),
+        json.dumps(dataclasses.asdict(model.cfg), sort_keys=True),
         f"{name}|{GRAPH_FORMAT}|torch {torch.__version__}",
         *(_version(p) for p in ONNX_PACKAGES),
     ):

@@ -15,10 +15,10 @@ import torch
 from torch import Tensor, nn
 
 from model.batch import Batch
-from model.config import FEATURE_DIM, MOTION_DIM, S2FusionConfig
+from model.config import FEATURE_DIM, MOTION_DIM, ModelConfig, SamplerConfig, TrainConfig
 from model.denoiser import Denoiser
 from model.diffusion import Diffusion, Generators, randn
-from model.guidance import HEAD_POS, make_guidance, motion_to_joints
+from model.guidance import HEAD_POS, fk_positions, make_guidance, motion_to_joints
 from model.layers import masked_mean
 from model.pae import PeriodicAutoencoder
 from model.prior import MotionPrior, kl_divergence
@@ -30,12 +30,6 @@ if TYPE_CHECKING:
 
 Part = Literal["pae", "prior", "denoiser"]
 PARTS: tuple[Part, ...] = ("pae", "prior", "denoiser")
-
-
-def _fk_positions(motion: Tensor, offsets: Tensor) -> Tensor:
-    """Joint positions at zero head position (the geometric loss compares shapes, not placement)."""
-    zero = torch.zeros(*motion.shape[:-1], 3, dtype=motion.dtype, device=motion.device)
-    return motion_to_joints(motion, zero, offsets)[1]
 
 
 def _first_unknown(known_mask: Tensor | None) -> int:
@@ -51,13 +45,14 @@ class S2Fusion(nn.Module):
     offsets: Tensor
     feat_mean: Tensor
     feat_std: Tensor
-    motion_mean: Tensor | None
-    motion_std: Tensor | None
 
-    def __init__(self, cfg: S2FusionConfig) -> None:
+    def __init__(self, cfg: ModelConfig, sampling: SamplerConfig | None = None) -> None:
+        """sampling: the sampler's defaults for these weights (a checkpoint's sampler section)."""
         super().__init__()
         cfg.validate()
         self.cfg = cfg
+        self.sampling = SamplerConfig() if sampling is None else sampling
+        self.sampling.check_for(cfg)
         self.pae = PeriodicAutoencoder(cfg.pae, cfg.window, cfg.fps)
         cond_dim = FEATURE_DIM + (cfg.pae.channels if cfg.use_pae else 0)
         self.prior = MotionPrior(cfg.prior, cond_dim)
@@ -70,11 +65,6 @@ class S2Fusion(nn.Module):
         self.register_buffer("offsets", offsets)
         self.register_buffer("feat_mean", torch.zeros(FEATURE_DIM))
         self.register_buffer("feat_std", torch.ones(FEATURE_DIM))
-        # Tensors only with diffusion.standardize (None buffers stay out of the state dict, so
-        # checkpoints without the option load as before).
-        on = cfg.diffusion.standardize
-        self.register_buffer("motion_mean", torch.zeros(MOTION_DIM) if on else None)
-        self.register_buffer("motion_std", torch.ones(MOTION_DIM) if on else None)
 
     @property
     def uses_scene(self) -> bool:
@@ -88,27 +78,6 @@ class S2Fusion(nn.Module):
             raise ValueError(f"feature stats must be ({FEATURE_DIM},) each")
         self.feat_mean.copy_(mean)
         self.feat_std.copy_(std.clamp_min(1e-3))
-
-    def set_motion_stats(self, mean: Tensor, std: Tensor) -> None:
-        """Standardisation of the motion for the diffusion (`diffusion.standardize`); std is
-        floored so that a near-constant dimension does not blow its noise up."""
-        if self.motion_mean is None or self.motion_std is None:
-            raise ValueError("motion statistics need diffusion.standardize")
-        if mean.shape != (MOTION_DIM,) or std.shape != (MOTION_DIM,):
-            raise ValueError(f"motion stats must be ({MOTION_DIM},) each")
-        self.motion_mean.copy_(mean)
-        self.motion_std.copy_(std.clamp_min(1e-2))
-
-    def to_diffusion(self, motion: Tensor) -> Tensor:
-        """Motion (…, 132) → the space the diffusion runs in (the identity unless standardised)."""
-        if self.motion_mean is None or self.motion_std is None:
-            return motion
-        return (motion - self.motion_mean) / self.motion_std
-
-    def from_diffusion(self, x: Tensor) -> Tensor:
-        if self.motion_mean is None or self.motion_std is None:
-            return x
-        return x * self.motion_std + self.motion_mean
 
     def normalize(self, features: Tensor) -> Tensor:
         return (features - self.feat_mean) / self.feat_std
@@ -142,19 +111,18 @@ class S2Fusion(nn.Module):
 
     # --- training ----------------------------------------------------------------------------
 
-    def loss(self, part: Part, batch: Batch) -> tuple[Tensor, dict[str, float]]:
+    def loss(self, part: Part, batch: Batch, tc: TrainConfig) -> tuple[Tensor, dict[str, float]]:
         if part == "pae":
             rec = self.pae.loss(self.normalize(batch.features))
             return rec, {"pae_rec": float(rec.detach())}
-        target_fk = _fk_positions(batch.motion, self.offsets)
-        tc = self.cfg.train
+        target_fk = fk_positions(batch.motion, self.offsets)
         if part == "prior":
             cond, _ = self.condition(batch.features)
             rec_motion, mu, logvar = self.prior(batch.motion, cond, batch.mask)
             kl = kl_divergence(mu, logvar)
             rec = masked_mean((rec_motion - batch.motion).square(), batch.mask)
             fk = masked_mean(
-                (_fk_positions(rec_motion, self.offsets) - target_fk).square(), batch.mask
+                (fk_positions(rec_motion, self.offsets) - target_fk).square(), batch.mask
             )
             total = tc.w_kl * kl + tc.w_rec * rec + tc.w_fk * fk
             return total, {
@@ -163,13 +131,14 @@ class S2Fusion(nn.Module):
                 "fk": float(fk.detach()),
             }
         if part == "denoiser":
-            return self._denoiser_loss(batch, target_fk)
+            return self._denoiser_loss(batch, target_fk, tc)
         raise ValueError(f"unknown part {part!r}; expected one of {PARTS}")
 
-    def _denoiser_loss(self, batch: Batch, target_fk: Tensor) -> tuple[Tensor, dict[str, float]]:
-        tc = self.cfg.train
+    def _denoiser_loss(
+        self, batch: Batch, target_fk: Tensor, tc: TrainConfig
+    ) -> tuple[Tensor, dict[str, float]]:
         pick = None
-        if tc.prior_input > 0 and self.cfg.use_prior:
+        if tc.prior_input > 0 and self.sampling.use_prior:
             pick = (torch.rand(batch.batch_size) < tc.prior_input).to(batch.motion.device)
             # The prior never saw the vertical world offset; at inference the floor anchor takes
             # it out, so these rows go without it too.
@@ -177,14 +146,13 @@ class S2Fusion(nn.Module):
         cond, _ = self.condition(batch.features)
         t = self.diffusion.sample_t(batch.batch_size, None, tc.t_focus, tc.t_focus_max)
         t = t.to(batch.motion.device)
-        target = self.to_diffusion(batch.motion)
-        x_t = self.diffusion.q_sample(target, t, torch.randn_like(target))
+        x_t = self.diffusion.q_sample(batch.motion, t, torch.randn_like(batch.motion))
         if pick is not None and bool(pick.any()):
             t, x_t = self._prior_rows(t, x_t, cond, pick)
         scene = self.encode_scene(batch.scene_points)
-        x0 = self.from_diffusion(self.denoiser(x_t, t, cond, scene, batch.mask))
+        x0 = self.denoiser(x_t, t, cond, scene, batch.mask)
         simple = masked_mean((x0 - batch.motion).square(), batch.mask)
-        fk = masked_mean((_fk_positions(x0, self.offsets) - target_fk).square(), batch.mask)
+        fk = masked_mean((fk_positions(x0, self.offsets) - target_fk).square(), batch.mask)
         total = tc.w_simple * simple + tc.w_fk_denoiser * fk
         return total, {"simple": float(simple.detach()), "fk": float(fk.detach())}
 
@@ -192,17 +160,15 @@ class S2Fusion(nn.Module):
         self, t: Tensor, x_t: Tensor, cond: Tensor, pick: Tensor
     ) -> tuple[Tensor, Tensor]:
         """Rows `pick` (B,) bool replaced by the sampler's first input: the prior's sample (eval
-        mode, no gradient: the prior is trained and frozen) at diffusion.t_start."""
-        d = self.cfg.diffusion
+        mode, no gradient: the prior is trained and frozen) at the sampler's t_start."""
+        sp = self.sampling
         was_training = self.prior.training
         self.prior.eval()
         with torch.no_grad():
-            x = self.to_diffusion(
-                self.prior.sample(cond[pick], None, 0, self.cfg.prior.temperature)
-            )
+            x = self.prior.sample(cond[pick], None, 0, sp.temperature)
         self.prior.train(was_training)
-        t_s = torch.full((x.shape[0],), d.t_start, dtype=t.dtype, device=t.device)
-        if d.noise_init:
+        t_s = torch.full((x.shape[0],), sp.t_start, dtype=t.dtype, device=t.device)
+        if sp.noise_init:
             x = self.diffusion.q_sample(x, t_s, torch.randn_like(x))
         t, x_t = t.clone(), x_t.clone()
         t[pick], x_t[pick] = t_s, x
@@ -219,8 +185,7 @@ class S2Fusion(nn.Module):
         generator: Generators = None,
         *,
         scene_feature: Tensor | None = None,
-        steps: int | None = None,
-        guidance: bool = True,
+        sampling: SamplerConfig | None = None,
         valid: Tensor | None = None,
         nets: WindowNets | None = None,
     ) -> Tensor:
@@ -228,8 +193,8 @@ class S2Fusion(nn.Module):
 
         scene_points (B, P, 3) in the window frame; scene_feature: a cached encoder output to
         skip re-encoding; known/known_mask: frames to keep (inpainting); generator: one, or one
-        per window (each window's noise then independent of its batch); guidance=False turns
-        both guidance losses off whatever the config says; valid (B, N) bool: False on padding
+        per window (each window's noise then independent of its batch); sampling: steps, start,
+        prior temperature and guidance (None: `self.sampling`); valid (B, N) bool: False on padding
         (the sampler's cold start), which the denoiser then does not attend, as in training. The
         prior's decoder attends it, as in training.
 
@@ -240,7 +205,7 @@ class S2Fusion(nn.Module):
         guidance losses need autograd (their gradient in x̂₀ goes through FK and the PAE's phase
         features), and they always run on this module's eager torch parts.
         """
-        cfg = self.cfg
+        sp = self.sampling if sampling is None else sampling
         if features.dim() != 3 or features.shape[-1] != FEATURE_DIM:
             raise ValueError(f"features must be (B, N, {FEATURE_DIM}), got {tuple(features.shape)}")
         if nets is None:
@@ -248,7 +213,7 @@ class S2Fusion(nn.Module):
         else:
             with torch.no_grad():
                 cond, norm = nets.condition(features)
-        loss_fn = self._guidance(features, norm, scene_points) if guidance else None
+        loss_fn = self._guidance(features, norm, scene_points, sp) if sp.guided else None
         # Known frames are overwritten at every step and in the result: without guidance (whose
         # losses read the whole window) the networks compute only frames from the first unknown.
         start = _first_unknown(known_mask) if loss_fn is None else 0
@@ -256,45 +221,40 @@ class S2Fusion(nn.Module):
             if scene_feature is None:
                 encode = self.encode_scene if nets is None else nets.encode_scene
                 scene_feature = encode(scene_points)
-            if cfg.use_prior:
-                tau = cfg.prior.temperature
+            if sp.use_prior:
+                tau = sp.temperature
                 if nets is None:
-                    prior = self.prior.sample(cond, generator, start, tau)
+                    x_init = self.prior.sample(cond, generator, start, tau)
                 else:  # the same noise as MotionPrior.sample, decoded by the runtime
                     z = randn((cond.shape[0], self.prior.latent_dim), generator).to(cond) * tau
-                    prior = nets.prior_decode(z, cond, start)
-                x_init = self.to_diffusion(prior)
-                t_start = cfg.diffusion.t_start
+                    x_init = nets.prior_decode(z, cond, start)
+                t_start = sp.t_start
             else:  # ablation: plain diffusion from Gaussian noise at the last step
                 x_init = features.new_zeros(*features.shape[:2], MOTION_DIM)
-                t_start = cfg.diffusion.timesteps - 1
+                t_start = self.cfg.diffusion.timesteps - 1
 
-        fusion = cfg.diffusion.fusion_sigma
         denoise = self.denoiser if nets is None else nets.denoise
 
         def predict(x_t: Tensor, t: Tensor) -> Tensor:
-            g = denoise(x_t, t, cond, scene_feature, valid, start)
-            return self.diffusion.fuse(x_t, t, g, fusion) if fusion > 0 else g
+            return denoise(x_t, t, cond, scene_feature, valid, start)
 
-        guide = None if loss_fn is None else lambda x: loss_fn(self.from_diffusion(x))
-        x = self.diffusion.sample(
+        return self.diffusion.sample(
             predict,
             x_init,
-            steps=steps,
+            steps=sp.steps,
             t_start=t_start,
-            guidance=guide,
-            eta=cfg.guidance.eta,
-            known=None if known is None else self.to_diffusion(known),
+            guidance=loss_fn,
+            eta=sp.guidance.eta,
+            known=known,
             known_mask=known_mask,
             generator=generator,
-            noise_init=cfg.diffusion.noise_init or not cfg.use_prior,
+            noise_init=sp.noise_init or not sp.use_prior,
         )
-        return self.from_diffusion(x)
 
     def _guidance(
-        self, features: Tensor, norm: Tensor, scene_points: Tensor | None
+        self, features: Tensor, norm: Tensor, scene_points: Tensor | None, sp: SamplerConfig
     ) -> Callable[[Tensor], Tensor] | None:
-        g = self.cfg.guidance
+        g = sp.guidance
         phase = None
         if g.phase and self.cfg.use_pae:
             with torch.no_grad():

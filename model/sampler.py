@@ -35,23 +35,16 @@ from torch import Tensor
 
 from model.arm_ik import align_arms
 from model.body_scale import BodyScale, StatureEstimator, to_model_space, to_world_space
-from model.config import MOTION_DIM, S2FusionConfig, SceneConfig
+from model.config import MOTION_DIM, ModelConfig, SamplerConfig, SceneConfig
 from model.diffusion import Generators
 from model.foot_align import FootContact, Ground, Support, align_feet
 from model.rotations import matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
 from model.scene import Scene, crop_box_mask
 from model.scene_crop import CropSpec, crop_seed, crop_world, encoded_points, points_to_window
-from model.signals import (
-    WindowFrame,
-    denormalize_rotations,
-    normalize_window,
-    tracker_features,
-    yaw_matrix,
-)
+from model.signals import WindowFrame, normalize_window, tracker_features
 from model.skeleton import HEAD, NUM_JOINTS
 from model.skeleton_torch import forward_kinematics
 
-YAW_CACHE_BIN = np.deg2rad(15.0)  # with yaw removal the crop turns too: re-encode per 15°
 MODEL_BODY = BodyScale()  # the user is the model's size (S = 1)
 PREFILTER_MARGIN = np.float32(0.5)  # m of scene kept around the crop boxes (see `_crop`)
 
@@ -59,7 +52,8 @@ PREFILTER_MARGIN = np.float32(0.5)  # m of scene kept around the crop boxes (see
 class WindowModel(Protocol):
     """What the sampler needs of a model (S2Fusion and the regression baseline provide it)."""
 
-    cfg: S2FusionConfig
+    cfg: ModelConfig
+    sampling: SamplerConfig  # the weights' own sampling defaults
     offsets: Tensor
 
     @property
@@ -78,8 +72,7 @@ class WindowModel(Protocol):
         generator: Generators = None,
         *,
         scene_feature: Tensor | None = None,
-        steps: int | None = None,
-        guidance: bool = True,
+        sampling: SamplerConfig | None = None,
         valid: Tensor | None = None,
     ) -> Tensor: ...
 
@@ -113,8 +106,7 @@ class BatchKey(NamedTuple):
     """What windows must share to go through one forward pass together."""
 
     model: int  # id() of the model object
-    steps: int | None
-    guidance: bool
+    sampling: SamplerConfig  # what the model call and the publishing read (`_batch_part`)
     inpaint: bool  # inpainting windows always carry known frames (maybe none marked)
     scene: bool  # scene points given (with guidance: the penetration needs them for every row)
 
@@ -230,7 +222,7 @@ class _SceneSubset:
 
 @dataclass
 class _SceneCrop:
-    key: tuple[int, ...]  # the origin's cache cell (and yaw bin)
+    key: tuple[int, ...]  # the origin's cache cell (and the body size)
     spec: CropSpec
     world_points: np.ndarray | None = None  # (P, 3) world frame, model size (None: not cut here)
     encoded_points: Tensor | None = None  # (1, P, 3) in the window frame it is encoded in
@@ -241,6 +233,7 @@ class StreamingSampler:
         self,
         model: WindowModel,
         scene: Scene | None = None,
+        sampling: SamplerConfig | None = None,
         *,
         seed: int = 0,
         stride: int | None = None,
@@ -249,26 +242,29 @@ class StreamingSampler:
         steps: int | None = None,
         body: BodyScale | StatureEstimator = MODEL_BODY,
     ) -> None:
-        """body: the user's size against the model's body, fixed, or estimated online by the
-        given estimator (S = 1 until it freezes; `model.body_scale`)."""
+        """sampling: how windows are sampled (None: the model's own defaults); stride, steps
+        and guidance=False are shorthands applied on top of it (`with_sampling`). body: the
+        user's size against the model's body, fixed, or estimated online by the given
+        estimator (S = 1 until it freezes; `model.body_scale`)."""
         cfg = model.cfg
         if model.uses_scene and scene is None:
             raise ValueError("this model uses the scene (use_scene): give the sampler a Scene")
         self.model = model.eval()
         self.scene = scene
         self.window = cfg.window
-        self.stride = cfg.stride if stride is None else stride
-        if not 1 <= self.stride <= self.window:
-            raise ValueError(f"stride must be in [1, {self.window}], got {self.stride}")
-        self.inpaint, self.guidance, self.steps = inpaint, guidance, steps
+        base = model.sampling if sampling is None else sampling
+        self.sampling = with_sampling(base, stride=stride, steps=steps, guidance=guidance)
+        self.sampling.check_for(cfg)
+        self.stride = self.sampling.stride  # the service's adaptive stride may raise it
+        self.inpaint = inpaint
         self.seed = seed
         self._id = next(_SAMPLER_IDS)
         self._features = SceneFeatureCache(capacity=1)  # `push`'s own; the service shares one
         # Crops only for a model that reads the scene; any model's feet stand on its surfaces.
         cropping = scene is not None and model.uses_scene
         self.scene_hash = scene.content_hash() if cropping and scene is not None else None
-        # Window heights from the scene's floor (scene.floor_anchor); world y = 0 without one.
-        anchored = scene is not None and model.uses_scene and cfg.scene.floor_anchor
+        # Window heights from the scene's floor (floor_anchor); world y = 0 without one.
+        anchored = scene is not None and model.uses_scene and self.sampling.floor_anchor
         self._floor = float(scene.floor_height) if scene is not None and anchored else 0.0
         # The floor the body stands on (S scales about it): the scene's, else y = 0 (calibrated
         # tracking space).
@@ -315,8 +311,8 @@ class StreamingSampler:
     @property
     def batch_key(self) -> BatchKey:
         """Samplers with equal keys may have their windows sampled in one `sample_batch`."""
-        points = self.scene is not None and self.guidance
-        return BatchKey(id(self.model), self.steps, self.guidance, self.inpaint, points)
+        points = self.scene is not None and self.sampling.guided
+        return BatchKey(id(self.model), _batch_part(self.sampling), self.inpaint, points)
 
     def add(
         self, positions: np.ndarray, quats: np.ndarray, t_capture_ns: int | None = None
@@ -386,12 +382,11 @@ class StreamingSampler:
             rot_n, pos_n, frame = normalize_window(
                 rot,
                 torch.from_numpy(model_pos),
-                remove_yaw=self.model.cfg.remove_yaw,
                 floor=self._floor,
             )
             features = tracker_features(rot_n, pos_n, self.model.cfg.fps)[None].float()
         crop, points = self._scene_for(pos, frame, cut_crop)
-        known, known_mask = self._known(frame) if self.inpaint else (None, None)
+        known, known_mask = self._known() if self.inpaint else (None, None)
         return WindowRequest(
             key=self.batch_key,
             seed=window_seed(self.seed, self.frames_out),
@@ -411,7 +406,7 @@ class StreamingSampler:
             valid=self._valid(),
             body_scale=scale,
             ground=self._support.near(pos[self.window - n_new :, 0])
-            if self.model.cfg.align_feet
+            if self.sampling.align_feet
             else None,
             feet=self._feet,
         )
@@ -458,8 +453,9 @@ class StreamingSampler:
         """(1, N) True on the window's real frames, False on the cold-start padding before them."""
         return (torch.arange(self.window) >= self.window - self.frames_held)[None]
 
-    def _known(self, frame: WindowFrame) -> tuple[Tensor, Tensor]:
-        """Published frames inside the window, in its frame: (1, N, 132) and mask (1, N).
+    def _known(self) -> tuple[Tensor, Tensor]:
+        """Published frames inside the window: (1, N, 132) and mask (1, N) (joint 0's world
+        rotation is its window-frame one: the frames differ by a translation only).
 
         Given even when nothing is marked (cold start): the sampler then draws the same noise
         for every window, whichever windows it is batched with.
@@ -469,8 +465,8 @@ class StreamingSampler:
         n_known = min(self._n_published, self.window - self.pending)
         if n_known > 0:
             end = self.window - self.pending
-            world = torch.from_numpy(self._published[self.window - n_known :])
-            known[0, end - n_known : end] = _to_window(world, frame)
+            published = self._published[self.window - n_known :]
+            known[0, end - n_known : end] = torch.from_numpy(published)
             mask[0, end - n_known : end] = True
         return known, mask
 
@@ -486,9 +482,8 @@ class StreamingSampler:
         cfg = self.model.cfg.scene
         scale = self.body.value
         origin = frame.origin.numpy()  # in the model's body size
-        key = tuple(np.floor(origin[[0, 2]] / cfg.cache_region).astype(int).tolist())
-        if frame.yaw is not None:
-            key += (int(np.floor(float(frame.yaw) / YAW_CACHE_BIN)),)
+        cell = self.sampling.cache_region
+        key = tuple(np.floor(origin[[0, 2]] / cell).astype(int).tolist())
         if scale != 1.0:
             key += (round(scale * 1e4),)
         crop = self._crop
@@ -510,7 +505,7 @@ class StreamingSampler:
         if crop.world_points is None:
             crop.world_points = crop_world(crop.spec, self._subset_for(crop.spec), cfg)
             crop.encoded_points = encoded_points(crop.spec, crop.world_points)
-        if not self.guidance:  # only the penetration guidance reads the points
+        if not self.sampling.guided:  # only the penetration guidance reads the points
             return crop, None
         points = points_to_window(torch.from_numpy(crop.world_points), frame)[None]
         return crop, points.float()
@@ -580,14 +575,14 @@ def sample_batch(
         return []
     key = requests[0].key
     if any(r.key != key for r in requests):
-        raise ValueError("sample_batch needs requests of one batch_key (model, steps, guidance…)")
+        raise ValueError("sample_batch needs requests of one batch_key (model, sampling…)")
     if key.model != id(model):
         raise ValueError("sample_batch got requests built for another model")
     dev = model.offsets.device  # the model may live on a GPU; the rings stay on the CPU
     generators = [torch.Generator().manual_seed(r.seed) for r in requests]
     extra = {} if nets is None else {"nets": nets}
     # Without guidance nothing needs autograd: inference mode skips its bookkeeping entirely.
-    with torch.no_grad() if key.guidance else torch.inference_mode():
+    with torch.no_grad() if key.sampling.guided else torch.inference_mode():
         features = _scene_features(model, requests, scene_cache, dev, nets)
         motion = model.sample(
             torch.cat([r.features for r in requests]).to(dev),
@@ -596,8 +591,7 @@ def sample_batch(
             _stack([r.known_mask for r in requests], dev),
             generators,
             scene_feature=features,
-            steps=key.steps,
-            guidance=key.guidance,
+            sampling=key.sampling,
             valid=_padding_mask([r.valid for r in requests], dev),
             **extra,
         )
@@ -645,21 +639,20 @@ def publish_window(model: WindowModel, request: WindowRequest, motion: Tensor) -
     offsets = model.offsets.detach().cpu().float() * request.body_scale
     with torch.inference_mode():
         local = rot6d_to_matrix(motion[window - n :].reshape(-1, NUM_JOINTS, 6))
-        root_world = denormalize_rotations(local[:, 0], request.frame)
-        local = torch.cat([root_world[:, None], local[:, 1:]], dim=1)
         g_rot, joints = forward_kinematics(local, torch.zeros(n, 3), offsets)
         root = torch.from_numpy(request.head_world).float() - joints[:, HEAD]
         joints = joints + root[:, None]
     local_np, root_np, joints_np = local.numpy(), root.numpy(), joints.numpy()
     g_np, feet = g_rot.numpy(), None
-    if model.cfg.align_feet:  # before the hands: lifting the root moves the shoulders too
+    sp = request.key.sampling
+    if sp.align_feet:  # before the hands: lifting the root moves the shoulders too
         ground = Ground(0.0) if request.ground is None else request.ground
         aligned = align_feet(
             local_np, g_np, joints_np, root_np, ground, request.feet, fps=model.cfg.fps
         )
         local_np, g_np, joints_np = aligned.local, aligned.global_rot, aligned.joints
         root_np, feet = aligned.root, aligned.contact
-    if model.cfg.align_hands:
+    if sp.align_hands:
         wrist_rot = quat_to_matrix(torch.from_numpy(request.wrists_quat)).numpy()
         local_np, joints_np = align_arms(local_np, g_np, joints_np, request.wrists_world, wrist_rot)
         local_np, joints_np = local_np.astype(np.float32), joints_np.astype(np.float32)
@@ -678,6 +671,35 @@ def _shift_in(ring: np.ndarray, rows: np.ndarray) -> None:
     ring[-k:] = rows
 
 
+_SAMPLER_SIDE = SamplerConfig()
+
+
+def _batch_part(sp: SamplerConfig) -> SamplerConfig:
+    """`sp` with the settings only the sampler reads (when a window runs, where its floor and
+    crop cell are) at fixed values: windows that differ only in them sample alike."""
+    d = _SAMPLER_SIDE
+    return dataclasses.replace(
+        sp, stride=d.stride, floor_anchor=d.floor_anchor, cache_region=d.cache_region
+    )
+
+
+def with_sampling(
+    base: SamplerConfig,
+    *,
+    stride: int | None = None,
+    steps: int | None = None,
+    guidance: bool = True,
+) -> SamplerConfig:
+    """`base` with a stride or step count given (None: base's) and guidance turned off when
+    `guidance` is false (true: base's guidance, whatever it has on)."""
+    out = dataclasses.replace(
+        base,
+        stride=base.stride if stride is None else stride,
+        steps=base.steps if steps is None else steps,
+    )
+    return out if guidance else out.unguided()
+
+
 def _stack(parts: list[Tensor | None], dev: torch.device) -> Tensor | None:
     present = [p for p in parts if p is not None]
     if not present:
@@ -691,16 +713,6 @@ def _padding_mask(valid: list[Tensor], dev: torch.device) -> Tensor | None:
     """The batch's valid mask (B, N), or None when no window is padded (the unmasked path)."""
     stacked = torch.cat(valid)
     return None if bool(stacked.all()) else stacked.to(dev)
-
-
-def _to_window(world_motion: Tensor, frame: WindowFrame) -> Tensor:
-    """World rot6d motion (n, 132) → window frame (only joint 0 is global)."""
-    if frame.yaw is None:
-        return world_motion.float()
-    m = rot6d_to_matrix(world_motion.reshape(-1, NUM_JOINTS, 6).double())
-    root = yaw_matrix(-frame.yaw.double()) @ m[:, 0]
-    m = torch.cat([root[:, None], m[:, 1:]], dim=1)
-    return matrix_to_rot6d(m).reshape(-1, MOTION_DIM).float()
 
 
 @dataclass
@@ -722,6 +734,7 @@ def run_offline(
     scene: Scene | None = None,
     *,
     seed: int = 0,
+    sampling: SamplerConfig | None = None,
     stride: int | None = None,
     inpaint: bool = True,
     guidance: bool = True,
@@ -733,7 +746,14 @@ def run_offline(
     if pos.ndim != 3 or pos.shape[1:] != (3, 3) or quat.shape != (len(pos), 3, 4):
         raise ValueError(f"expected (T, 3, 3) and (T, 3, 4), got {pos.shape} and {quat.shape}")
     sampler = StreamingSampler(
-        model, scene, seed=seed, stride=stride, inpaint=inpaint, guidance=guidance, steps=steps
+        model,
+        scene,
+        sampling,
+        seed=seed,
+        stride=stride,
+        inpaint=inpaint,
+        guidance=guidance,
+        steps=steps,
     )
     frames: list[PoseFrame] = []
     seams: list[int] = []

@@ -21,7 +21,7 @@ from torch import Tensor
 from model.body_scale import to_model_space
 from model.config import SceneConfig
 from model.scene import crop_scene
-from model.signals import WindowFrame, yaw_matrix
+from model.signals import WindowFrame
 
 
 @dataclass(frozen=True, eq=False)  # identity: it holds arrays
@@ -45,8 +45,6 @@ class CropSpec:
         h = hashlib.blake2b(self.scene.encode(), digest_size=16)
         for part in (self.heads, self.origin, self.frame.origin.numpy()):
             h.update(np.ascontiguousarray(part, np.float32).tobytes())
-        yaw = self.frame.yaw
-        h.update(np.float64(float("nan") if yaw is None else float(yaw)).tobytes())
         h.update(np.int64(self.seed).tobytes())
         h.update(np.array([self.scale, self.ground], np.float64).tobytes())
         return h.hexdigest()
@@ -73,10 +71,7 @@ def crop_world(spec: CropSpec, points: np.ndarray, cfg: SceneConfig) -> np.ndarr
 
 def points_to_window(world: Tensor, frame: WindowFrame) -> Tensor:
     """World points (..., P, 3) → the window frame."""
-    p = world - frame.origin.to(world)
-    if frame.yaw is not None:
-        p = p @ yaw_matrix(frame.yaw).to(world)  # row vectors: p R = (R^T p^T)^T
-    return p
+    return world - frame.origin.to(world)
 
 
 def encoded_points(spec: CropSpec, world: np.ndarray) -> Tensor:

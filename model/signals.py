@@ -14,9 +14,9 @@ rest), so a window's first frame is still a valid input.
 
 Window normalisation (`normalize_window`) makes the model translation-invariant on the floor: the
 head's horizontal (x, z) position at the window's first frame becomes the origin; heights are
-measured from a given floor height (the scene's floor, `SceneConfig.floor_anchor`; world y = 0
-without a scene). Optionally the head's first-frame heading (yaw about
-+Y) is removed too. `denormalize_*` map model outputs back to world.
+measured from a given floor height (the scene's floor, `SamplerConfig.floor_anchor`; world y = 0
+without a scene). The heading is kept: rotations are the same in both frames.
+`denormalize_positions` maps model outputs back to world.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from model.rotations import matrix_to_rot6d, yaw_matrix
+from model.rotations import matrix_to_rot6d
 from model.skeleton import TRACKER_JOINTS
 
 __all__ = [
@@ -39,17 +39,13 @@ __all__ = [
     "WINDOW",
     "WindowFrame",
     "denormalize_positions",
-    "denormalize_rotations",
-    "heading_yaw",
     "normalize_positions",
-    "normalize_rotations",
     "normalize_window",
     "sliding_windows",
     "tracker_features",
     "tracker_features_np",
     "trackers_from_fk",
     "window_starts",
-    "yaw_matrix",
 ]
 
 FEATURES_PER_TRACKER = 18
@@ -58,9 +54,6 @@ FEATURE_DIM = FEATURES_PER_TRACKER * len(TRACKER_JOINTS)  # 54
 HEIGHT_COLUMNS = tuple(FEATURES_PER_TRACKER * k + 13 for k in range(len(TRACKER_JOINTS)))
 WINDOW = 120  # frames at the 30 Hz model clock (4 s)
 DEFAULT_STRIDE = 30  # frames between window starts (1 s)
-
-# Below this horizontal length the head's forward axis is (nearly) vertical and gives no heading.
-_VERTICAL_EPS = 1e-3
 
 
 # --- features ----------------------------------------------------------------------------------
@@ -116,41 +109,23 @@ class WindowFrame:
     """Where a window's model frame sits in the world.
 
     origin: (..., 3), the head's first-frame position with y = the floor height (0 by default).
-    yaw: (...) radians of the head's first-frame heading about +Y, or None when yaw was kept.
-    World from model: p_world = R_y(yaw) p_model + origin; R_world = R_y(yaw) R_model.
+    World from model: p_world = p_model + origin; rotations are unchanged.
     """
 
     origin: Tensor
-    yaw: Tensor | None = None
-
-
-def heading_yaw(rot: Tensor) -> Tensor:
-    """Heading (yaw about +Y, radians) of rotations (..., 3, 3) of a body facing +Z at rest.
-
-    From the forward axis R·ẑ projected on the floor; when that is (nearly) vertical — looking
-    straight up or down — from the left axis R·x̂ instead, which is then horizontal.
-    """
-    fwd, left = rot[..., :, 2], rot[..., :, 0]
-    fwd_yaw = torch.atan2(fwd[..., 0], fwd[..., 2])
-    left_yaw = torch.atan2(-left[..., 2], left[..., 0])
-    vertical = torch.hypot(fwd[..., 0], fwd[..., 2]) < _VERTICAL_EPS
-    return torch.where(vertical, left_yaw, fwd_yaw)
 
 
 def normalize_window(
     rot: Tensor,
     pos: Tensor,
     *,
-    remove_yaw: bool = False,
     head_index: int = 0,
     floor: float = 0.0,
 ) -> tuple[Tensor, Tensor, WindowFrame]:
     """Tracker poses (..., T, K, 3, 3), (..., T, K, 3) in world → in the window's model frame.
 
     The head is tracker `head_index` (0 in `TRACKER_JOINTS` order). Positions lose the head's
-    first-frame (x, z) and the floor height (world y); with `remove_yaw`, positions and rotations
-    also turn by −yaw about the vertical through that origin, so the head faces +Z at the
-    window's first frame.
+    first-frame (x, z) and the floor height (world y); rotations are returned as given.
     """
     if pos.dim() < 3 or rot.shape[:-2] != pos.shape[:-1]:
         raise ValueError(
@@ -160,14 +135,7 @@ def normalize_window(
     head0 = pos[..., 0, head_index, :]
     height = torch.full_like(head0[..., 1], float(floor))
     origin = torch.stack([head0[..., 0], height, head0[..., 2]], dim=-1)
-    pos_n = pos - origin[..., None, None, :]
-    if not remove_yaw:
-        return rot, pos_n, WindowFrame(origin=origin, yaw=None)
-    yaw = heading_yaw(rot[..., 0, head_index, :, :])
-    inv = yaw_matrix(-yaw)[..., None, None, :, :]
-    rot_n = inv @ rot
-    pos_n = (inv @ pos_n.unsqueeze(-1)).squeeze(-1)
-    return rot_n, pos_n, WindowFrame(origin=origin, yaw=yaw)
+    return rot, pos - origin[..., None, None, :], WindowFrame(origin=origin)
 
 
 def _lift(t: Tensor, batch_dims: int, total_dims: int, tail: int) -> Tensor:
@@ -183,39 +151,12 @@ def _lift(t: Tensor, batch_dims: int, total_dims: int, tail: int) -> Tensor:
 def normalize_positions(pos: Tensor, frame: WindowFrame) -> Tensor:
     """World positions (..., *, 3) (scene points, joints) → the window's model frame."""
     batch = frame.origin.dim() - 1
-    pos = pos - _lift(frame.origin, batch, pos.dim(), 1).to(pos)
-    if frame.yaw is None:
-        return pos
-    turn = _lift(yaw_matrix(-frame.yaw), batch, pos.dim() + 1, 2).to(pos)
-    return (turn @ pos.unsqueeze(-1)).squeeze(-1)
-
-
-def normalize_rotations(global_rot: Tensor, frame: WindowFrame) -> Tensor:
-    """World global rotations (..., *, 3, 3) (e.g. a published root orientation) → model frame."""
-    if frame.yaw is None:
-        return global_rot
-    turn = _lift(yaw_matrix(-frame.yaw), frame.yaw.dim(), global_rot.dim(), 2)
-    return turn.to(global_rot) @ global_rot
-
-
-def denormalize_rotations(global_rot: Tensor, frame: WindowFrame) -> Tensor:
-    """Global rotations (..., *, 3, 3) in the model frame (the root orientation) → world.
-
-    The leading dims match the frame's batch shape; any dims in between (frames, joints) broadcast.
-    Local (parent-relative) rotations need no change: only joint 0 is global.
-    """
-    if frame.yaw is None:
-        return global_rot
-    turn = _lift(yaw_matrix(frame.yaw), frame.yaw.dim(), global_rot.dim(), 2)
-    return turn.to(global_rot) @ global_rot
+    return pos - _lift(frame.origin, batch, pos.dim(), 1).to(pos)
 
 
 def denormalize_positions(pos: Tensor, frame: WindowFrame) -> Tensor:
     """Positions (..., *, 3) in the model frame (joints, root translation) → world."""
     batch = frame.origin.dim() - 1
-    if frame.yaw is not None:
-        turn = _lift(yaw_matrix(frame.yaw), batch, pos.dim() + 1, 2).to(pos)
-        pos = (turn @ pos.unsqueeze(-1)).squeeze(-1)
     return pos + _lift(frame.origin, batch, pos.dim(), 1).to(pos)
 
 

@@ -26,7 +26,7 @@ from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import torch
@@ -35,11 +35,10 @@ from model.augment import Augmentation
 from model.baseline import Baseline
 from model.batch import Batch
 from model.batch_pool import nbytes, prefetched
-from model.checkpoint import load_checkpoint, save_checkpoint
-from model.config import S2FusionConfig
+from model.checkpoint import load_checkpoint, run_config, save_checkpoint
+from model.config import RunConfig, TrainConfig, with_overrides
 from model.dataset import WindowDataset
 from model.s2fusion import S2Fusion
-from model.warm_start import denoiser_from_baseline
 
 Part = Literal["pae", "prior", "denoiser", "baseline"]
 PartArg = Literal["pae", "prior", "denoiser", "baseline", "all"]
@@ -94,6 +93,40 @@ class Draw(NamedTuple):
     augmentation: Augmentation | None = None
 
 
+@dataclass
+class TrainState:
+    """A run's progress, saved beside its checkpoint (`<kind>.state.pt`) so that `resume`
+    continues it: the finished parts, the steps each has taken, each part's optimizer state, and
+    the checkpoint a fine-tuning run was copied from (its parts' base steps)."""
+
+    done: list[str] = field(default_factory=list)
+    steps: dict[str, int] = field(default_factory=dict)
+    optim: dict[str, dict[str, Any]] = field(default_factory=dict)
+    init_from: dict[str, Any] | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain containers only: the file is read back with `weights_only=True`."""
+        out: dict[str, Any] = {"done": self.done, "steps": self.steps, "optim": self.optim}
+        if self.init_from is not None:
+            out["init_from"] = self.init_from
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainState:
+        """A saved state; older runs' `denoiser_from` record (a removed warm start) is dropped:
+        its effect is in the weights already."""
+        return cls(
+            done=list(data.get("done", [])),
+            steps={k: int(v) for k, v in data.get("steps", {}).items()},
+            optim=dict(data.get("optim", {})),
+            init_from=data.get("init_from"),
+        )
+
+    def base(self, part: str) -> int:
+        """The steps a part copied by init_from already had (0 for a part trained here)."""
+        return int((self.init_from or {}).get("steps", {}).get(part, 0))
+
+
 def parts_of(part: PartArg) -> tuple[Part, ...]:
     if part == "all":
         return PARTS
@@ -105,7 +138,7 @@ def parts_of(part: PartArg) -> tuple[Part, ...]:
 def train(
     part: PartArg,
     data: WindowDataset,
-    config: S2FusionConfig,
+    config: RunConfig,
     out: str | Path,
     *,
     resume: bool = False,
@@ -117,10 +150,12 @@ def train(
     log: Log = _stderr,
     init_from: str | Path | None = None,
     init_parts: Sequence[Part] = ("pae", "prior"),
-    denoiser_from: str | Path | None = None,
+    overrides: Sequence[str] = (),
 ) -> TrainResult:
     """Train `part` ("all": pae, prior, denoiser, then the baseline) and write checkpoints to out.
 
+    config: the run's model, sampler (the checkpoint's sampling defaults; the denoiser's
+    prior-input windows are drawn as it samples) and train sections.
     steps: per part (default: the config's `train.steps_<part>`); resume: continue from the
     checkpoint and state in `out` (its config wins over `config`); without it an existing
     checkpoint in `out` is an error rather than silently overwritten. init_from: a fresh S²Fusion
@@ -128,9 +163,9 @@ def train(
     as trained — an ablation that changes only the denoiser reuses the full model's PAE and prior;
     a fresh baseline starts as a copy of a baseline checkpoint. A copied part that this call
     names is fine-tuned: `steps` more than the source gave it, with a fresh optimizer ("all"
-    keeps copied parts as they are).
-    denoiser_from: a baseline checkpoint whose transformer a denoiser that has not yet trained
-    starts from (`model.warm_start`).
+    keeps copied parts as they are). overrides: `KEY=VALUE` settings of the train and sampler
+    sections that a resumed run takes on over its checkpoint's config (how a staged recipe
+    changes the training between calls); a fresh run has them in `config` already.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -154,25 +189,24 @@ def train(
             result.stopped.append(p)
             break
         kind = _kind(p)
-        model, state = _open(kind, out, config, data, seed, log)
-        if init_from is not None and not state["done"]:
+        model, run, state = _open(kind, out, config, data, seed, log, overrides)
+        if init_from is not None and not state.done:
             _init_from(model, state, Path(init_from), init_parts, part, log)
-        if denoiser_from is not None and p == "denoiser" and _fresh(state, p):
-            _warm_start(model, state, Path(denoiser_from), log)
-        if p == "denoiser" and "pae" not in state["done"] and model.cfg.use_pae:
+        if p == "denoiser" and "pae" not in state.done and model.cfg.use_pae:
             log("[denoiser] warning: the PAE is untrained; train 'pae' first (or 'all')")
-        if part == "all" and _base(state, p):
+        if part == "all" and state.base(p):
             # "all" keeps copied parts as they are (an ablation reuses them); naming one
             # fine-tunes it.
             log(f"[{p}] copied by init_from: kept as is under 'all' (name it to fine-tune it)")
-            _save(model, state, data, out)
-            result.steps[p] = int(state["steps"][p])
+            _save(model, run.train, state, data, out)
+            result.steps[p] = int(state.steps[p])
             result.checkpoints[kind] = out / f"{kind}.pt"
             continue
-        total = _base(state, p) + (steps if steps is not None else _config_steps(model.cfg, p))
+        total = state.base(p) + (steps if steps is not None else _config_steps(run.train, p))
         _train_part(
-            p, model, state, data, out, history, total, batch_size, seed, dev, loop, log, result
-        )
+            p, model, run.train, state, data, out, history, total, batch_size, seed, dev, loop,
+            log, result,
+        )  # fmt: skip
         result.checkpoints[kind] = out / f"{kind}.pt"
         if result.stopped:
             break
@@ -183,48 +217,53 @@ def _kind(part: Part) -> str:
     return "baseline" if part == "baseline" else "s2fusion"
 
 
-def _config_steps(cfg: S2FusionConfig, part: Part) -> int:
-    return int(getattr(cfg.train, f"steps_{part}"))
-
-
-def _base(state: dict, part: Part) -> int:
-    """The steps a part copied by init_from already had (0 for a part trained here)."""
-    return int(state.get("init_from", {}).get("steps", {}).get(part, 0))
+def _config_steps(tc: TrainConfig, part: Part) -> int:
+    return int(getattr(tc, f"steps_{part}"))
 
 
 def _open(
     kind: str,
     out: Path,
-    config: S2FusionConfig,
+    config: RunConfig,
     data: WindowDataset,
     seed: int,
     log: Log,
-) -> tuple[Model, dict]:
-    """The model and its training state: from `out` when it has a checkpoint, else fresh."""
+    overrides: Sequence[str] = (),
+) -> tuple[Model, RunConfig, TrainState]:
+    """The model, its run config and its training state: from `out` when it has a checkpoint
+    (whose config wins, with the train and sampler `overrides` over it), else fresh."""
     ckpt, state_path = out / f"{kind}.pt", out / f"{kind}.state.pt"
     if ckpt.is_file():
         model, meta = load_checkpoint(ckpt)
-        if model.cfg.to_dict() != config.to_dict():
-            log(f"[{kind}] resuming with the checkpoint's config {model.cfg.name!r}")
-        state = torch.load(state_path, weights_only=True) if state_path.is_file() else None
-        if state is None:  # a shipped or copied checkpoint without state: parts recorded in meta
-            recorded = meta.get("meta", {})
-            state = {
-                "done": list(recorded.get("done", [])),
-                "steps": dict(recorded.get("steps", {})),
-                "optim": {},
-                # A fine-tuning run's base steps: its steps stay counted from them.
-                **{k: recorded[k] for k in ("init_from", "denoiser_from") if k in recorded},
-            }
-        log(f"[{kind}] resumed from {ckpt} (done: {state['done'] or 'nothing'})")
-        return model, state
+        run = resumed_config(run_config(meta), overrides)
+        model.sampling = run.sampler
+        if run.to_dict() != config.to_dict():
+            log(f"[{kind}] resuming with the checkpoint's config {run.name!r}")
+        if state_path.is_file():
+            state = TrainState.from_dict(torch.load(state_path, weights_only=True))
+        else:  # a shipped or copied checkpoint without state: parts recorded in meta
+            # (a fine-tuning run's base steps among them: its steps stay counted from them)
+            state = TrainState.from_dict({**meta.get("meta", {}), "optim": {}})
+        log(f"[{kind}] resumed from {ckpt} (done: {state.done or 'nothing'})")
+        return model, run, state
     torch.manual_seed(seed)  # seeded initialisation
-    model = Baseline(config) if kind == "baseline" else S2Fusion(config)
+    cls = Baseline if kind == "baseline" else S2Fusion
+    fresh: Model = cls(config.model, config.sampler)
     mean, std = data.feature_stats(np.random.default_rng((seed, 7)))
-    model.set_feature_stats(mean, std)
-    if isinstance(model, S2Fusion) and config.diffusion.standardize:
-        model.set_motion_stats(*data.motion_stats(np.random.default_rng((seed, 8))))
-    return model, {"done": [], "steps": {}, "optim": {}}
+    fresh.set_feature_stats(mean, std)
+    return fresh, config, TrainState()
+
+
+def resumed_config(run: RunConfig, overrides: Sequence[str]) -> RunConfig:
+    """A resumed run's config with `overrides` over it; only the train and sampler sections
+    may change (the weights fix the architecture)."""
+    new = with_overrides(run, list(overrides))
+    if new.model != run.model:
+        raise ValueError(
+            "a resumed run keeps its architecture: only train.* and sampler.* settings may "
+            "change (start a fresh run, or --init-from this checkpoint, to change the model)"
+        )
+    return new
 
 
 def _parameters(model: Model, part: Part) -> list[torch.nn.Parameter]:
@@ -235,18 +274,21 @@ def _parameters(model: Model, part: Part) -> list[torch.nn.Parameter]:
     return model.part_parameters(part)
 
 
-def _loss(model: Model, part: Part, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+def _loss(
+    model: Model, part: Part, batch: Batch, tc: TrainConfig
+) -> tuple[torch.Tensor, dict[str, float]]:
     if isinstance(model, Baseline):
-        return model.loss(batch)
+        return model.loss(batch, tc)
     if part == "baseline":
         raise ValueError("part 'baseline' trains a Baseline model, not S2Fusion")
-    return model.loss(part, batch)
+    return model.loss(part, batch, tc)
 
 
 def _train_part(
     part: Part,
     model: Model,
-    state: dict,
+    tc: TrainConfig,
+    state: TrainState,
     data: WindowDataset,
     out: Path,
     history: Path,
@@ -258,33 +300,32 @@ def _train_part(
     log: Log,
     result: TrainResult,
 ) -> None:
-    cfg = model.cfg
-    bs = batch_size or cfg.train.batch_size
+    bs = batch_size or tc.batch_size
     model.to(dev)
     params = _parameters(model, part)
-    opt = torch.optim.AdamW(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
-    start = int(state["steps"].get(part, 0))  # interrupted, or finished and trained further
-    if part in state["optim"]:
-        opt.load_state_dict(state["optim"][part])
+    opt = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay)
+    start = int(state.steps.get(part, 0))  # interrupted, or finished and trained further
+    if part in state.optim:
+        opt.load_state_dict(state.optim[part])
     if start >= total:
         log(f"[{part}] already trained ({start} >= {total} steps); skipping")
         result.steps[part] = start
         return
     if start:
         log(f"[{part}] resuming at step {start}/{total}")
-    scene = part == "denoiser" and cfg.use_scene
+    scene = part == "denoiser" and model.cfg.use_scene
     # The denoiser always sees the vertical world offset, with or without a scene (ablation).
-    aug = Augmentation.from_train(cfg.train)
+    aug = Augmentation.from_train(tc)
     draw = Draw(
         scene=scene,
         offset=part == "denoiser",
-        cold_start=cfg.train.cold_start,
+        cold_start=tc.cold_start,
         augmentation=aug if aug.active else None,
     )
     pid = PARTS.index(part)
     val = _val_batches(data, bs, seed, pid, draw, loop.val_batches, log, part)
     warm = max(1, loop.warmup)  # independent of total, so a resumed run keeps the same schedule
-    base = _base(state, part)
+    base = state.base(part)
     if base and start == base:
         log(f"[{part}] fine-tuning from the copied {base} steps: {total - base} more")
     t0, last = time.monotonic(), start
@@ -302,14 +343,12 @@ def _train_part(
             torch.manual_seed(seed * 10_000_019 + pid * 1_000_003 + step)
             model.train()
             for g in opt.param_groups:
-                g["lr"] = cfg.train.lr * lr_factor(
-                    step - base, total - base, warm, cfg.train.cooldown
-                )
+                g["lr"] = tc.lr * lr_factor(step - base, total - base, warm, tc.cooldown)
             with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=loop.bf16):
-                loss, logs = _loss(model, part, batch.to(dev))
+                loss, logs = _loss(model, part, batch.to(dev), tc)
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(params, cfg.train.grad_clip)
+            torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
             opt.step()
             result.last_loss[part] = float(loss.detach())
             if step % loop.log_every == 0 or step == total:
@@ -322,30 +361,30 @@ def _train_part(
                 )
                 _append(history, part, step, "train", result.last_loss[part], logs)
             if val and (step % loop.val_every == 0 or step == total):
-                v = _validate(model, part, val, dev, seed)
+                v = _validate(model, part, tc, val, dev, seed)
                 result.last_val[part] = v
                 log(f"[{part}] step {step}/{total} val loss {v:.4g}")
                 _append(history, part, step, "val", v, {})
             if step % loop.ckpt_every == 0 and step < total:
-                state["steps"][part] = step
-                state["optim"][part] = opt.state_dict()
-                _save(model, state, data, out)
+                state.steps[part] = step
+                state.optim[part] = opt.state_dict()
+                _save(model, tc, state, data, out)
             if loop.snapshot_every > 0 and step % loop.snapshot_every == 0:
-                _snapshot(model, state, data, out, part, step)
+                _snapshot(model, tc, state, data, out, part, step)
             longest = max(longest, time.monotonic() - began)
-    state["steps"][part] = step
-    state["optim"][part] = opt.state_dict()
+    state.steps[part] = step
+    state.optim[part] = opt.state_dict()
     result.steps[part] = step
     if step < total:
-        _save(model, state, data, out)
+        _save(model, tc, state, data, out)
         result.stopped.append(part)
         log(
             f"[{part}] time budget reached at step {step}/{total}: checkpoint written; "
             "resume continues it"
         )
         return
-    state["done"] = sorted({*state["done"], part}, key=PARTS.index)
-    _save(model, state, data, out)
+    state.done = sorted({*state.done, part}, key=PARTS.index)
+    _save(model, tc, state, data, out)
     log(f"[{part}] done: {step} steps; checkpoint {out / (model.kind + '.pt')}")
 
 
@@ -425,19 +464,19 @@ def _val_batches(
 
 
 def _validate(
-    model: Model, part: Part, batches: list[Batch], dev: torch.device, seed: int
+    model: Model, part: Part, tc: TrainConfig, batches: list[Batch], dev: torch.device, seed: int
 ) -> float:
     model.eval()
     total = 0.0
     with torch.no_grad(), torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):
         torch.manual_seed(seed)  # the same diffusion timesteps at every validation
         for b in batches:
-            total += float(_loss(model, part, b.to(dev))[0])
+            total += float(_loss(model, part, b.to(dev), tc)[0])
     return total / len(batches)
 
 
 def _init_from(
-    model: Model, state: dict, source: Path, parts: Sequence[Part], arg: PartArg, log: Log
+    model: Model, state: TrainState, source: Path, parts: Sequence[Part], arg: PartArg, log: Log
 ) -> None:
     """Start a fresh run from `source`: S²Fusion parts, or a whole baseline. A run of "all"
     leaves the model of the other kind fresh; naming a part of the wrong kind is an error."""
@@ -457,13 +496,13 @@ def _init_parts(
     model: S2Fusion,
     src: S2Fusion,
     meta: dict,
-    state: dict,
+    state: TrainState,
     source: Path,
     parts: Sequence[Part],
     log: Log,
 ) -> None:
     """Copy `parts`' weights and the feature statistics from the S²Fusion `src`; the denoiser
-    brings its scene encoder and motion statistics, which it was trained with."""
+    brings its scene encoder, which it was trained with."""
     for part in parts:
         _copy_fitting(getattr(model, part), getattr(src, part), source, part)
     if "denoiser" in parts:
@@ -471,12 +510,6 @@ def _init_parts(
             raise ValueError(f"{source}: part 'denoiser' was trained with use_scene different")
         if model.scene_encoder is not None and src.scene_encoder is not None:
             _copy_fitting(model.scene_encoder, src.scene_encoder, source, "scene encoder")
-        if (model.motion_mean is None) != (src.motion_mean is None):
-            raise ValueError(
-                f"{source}: part 'denoiser' was trained with diffusion.standardize different"
-            )
-        if src.motion_mean is not None and src.motion_std is not None:
-            model.set_motion_stats(src.motion_mean.clone(), src.motion_std.clone())
     model.set_feature_stats(src.feat_mean.clone(), src.feat_std.clone())
     _record_init(state, meta, source, list(parts))
     log(f"[s2fusion] {', '.join(parts)} and feature statistics copied from {source}")
@@ -494,12 +527,12 @@ def _copy_fitting(mine: torch.nn.Module, theirs: torch.nn.Module, source: Path, 
     mine.load_state_dict(b)
 
 
-def _record_init(state: dict, meta: dict, source: Path, parts: list[str]) -> None:
+def _record_init(state: TrainState, meta: dict, source: Path, parts: list[str]) -> None:
     """Copied parts count as trained, with the source's steps (the base of their fine-tuning)."""
     steps = {p: int(meta.get("meta", {}).get("steps", {}).get(p, 0)) for p in parts}
-    state["done"] = sorted({*state["done"], *parts}, key=PARTS.index)
-    state["steps"].update(steps)
-    state["init_from"] = {
+    state.done = sorted({*state.done, *parts}, key=PARTS.index)
+    state.steps.update(steps)
+    state.init_from = {
         "file": str(source),
         "sha256": meta.get("sha256"),
         "parts": parts,
@@ -507,49 +540,37 @@ def _record_init(state: dict, meta: dict, source: Path, parts: list[str]) -> Non
     }
 
 
-def _fresh(state: dict, part: Part) -> bool:
-    """True while `part` has taken no step (a resumed run keeps the weights it has)."""
-    return int(state["steps"].get(part, 0)) == 0 and part not in state["optim"]
-
-
-def _warm_start(model: Model, state: dict, source: Path, log: Log) -> None:
-    """The denoiser from the baseline checkpoint `source`'s transformer."""
-    if not isinstance(model, S2Fusion):
-        raise ValueError("denoiser_from applies to the S²Fusion model only")
-    base, meta = load_checkpoint(source)
-    if not isinstance(base, Baseline):
-        raise ValueError(f"{source}: not a baseline checkpoint (kind {meta.get('kind')!r})")
-    denoiser_from_baseline(model, base)
-    steps = int(meta.get("meta", {}).get("steps", {}).get("baseline", 0))
-    state["denoiser_from"] = {"file": str(source), "sha256": meta.get("sha256"), "steps": steps}
-    log(f"[denoiser] starts from the baseline's transformer ({source}, {steps} steps)")
-
-
-def _save(model: Model, state: dict, data: WindowDataset, out: Path) -> None:
-    extra = {k: state[k] for k in ("init_from", "denoiser_from") if k in state}
-    _write_weights(out / f"{model.kind}.pt", model, state, data, dict(state["steps"]), extra)
+def _save(model: Model, tc: TrainConfig, state: TrainState, data: WindowDataset, out: Path) -> None:
+    meta = {k: v for k, v in state.to_dict().items() if k != "optim"}  # the run's record
+    _write_weights(out / f"{model.kind}.pt", model, tc, data, meta)
     # Temp file then rename, like the checkpoint: a kill mid-write must not truncate the state.
     state_path = out / f"{model.kind}.state.pt"
     tmp = state_path.with_name(state_path.name + ".tmp")
-    torch.save(state, tmp)
+    torch.save(state.to_dict(), tmp)
     tmp.replace(state_path)
 
 
 def _snapshot(
-    model: Model, state: dict, data: WindowDataset, out: Path, part: Part, step: int
+    model: Model,
+    tc: TrainConfig,
+    state: TrainState,
+    data: WindowDataset,
+    out: Path,
+    part: Part,
+    step: int,
 ) -> None:
     """The weights at `step` as out/snapshots/<kind>-<part>-<step>.pt (for weight averaging or
     picking a step); the training state is not kept with them."""
     (out / "snapshots").mkdir(exist_ok=True)
     path = out / "snapshots" / f"{model.kind}-{part}-{step}.pt"
-    _write_weights(path, model, state, data, {**state["steps"], part: step}, {"snapshot": True})
+    meta = {"done": list(state.done), "steps": {**state.steps, part: step}, "snapshot": True}
+    _write_weights(path, model, tc, data, meta)
 
 
 def _write_weights(
-    path: Path, model: Model, state: dict, data: WindowDataset, steps: dict, extra: dict
+    path: Path, model: Model, tc: TrainConfig, data: WindowDataset, meta: dict[str, Any]
 ) -> None:
-    meta = {"done": list(state["done"]), "steps": steps, **extra}
-    save_checkpoint(path, model, data=data.describe(), meta=meta)
+    save_checkpoint(path, model, data=data.describe(), meta=meta, train=tc)
 
 
 def _append(path: Path, part: str, step: int, split: str, loss: float, logs: dict) -> None:

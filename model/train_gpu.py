@@ -30,8 +30,8 @@ import numpy as np
 import torch
 
 from model.augment import RECIPE
-from model.checkpoint import load_checkpoint
-from model.config import S2FusionConfig, with_overrides
+from model.checkpoint import load_checkpoint, run_config
+from model.config import RunConfig, with_overrides
 from model.dataset import MotionCache, WindowDataset
 from model.pack import load_pack
 from model.train import PARTS, LoopSettings, Part, train
@@ -133,15 +133,16 @@ def check_plan(plan: Plan, pack: Path) -> None:
         raise ValueError(f"--workers must be >= 0, got {plan.workers}")
 
 
-def recipe_config(checkpoint: Path, overrides: Sequence[str]) -> tuple[S2FusionConfig, dict]:
-    """The checkpoint's own configuration with `overrides`, and its metadata."""
-    model, meta = load_checkpoint(checkpoint)
-    return with_overrides(model.cfg, list(overrides)), meta
+def checkpoint_config(checkpoint: Path, overrides: Sequence[str]) -> tuple[RunConfig, dict]:
+    """The checkpoint's own run configuration with `overrides`, and its metadata."""
+    _, meta = load_checkpoint(checkpoint)
+    return with_overrides(run_config(meta), list(overrides)), meta
 
 
-def same_windows(a: S2FusionConfig, b: S2FusionConfig) -> bool:
+def same_windows(a: RunConfig, b: RunConfig) -> bool:
     """True when the two configurations cut and dress windows alike (one dataset serves both)."""
-    return (a.window, a.fps, a.remove_yaw, a.scene) == (b.window, b.fps, b.remove_yaw, b.scene)
+    ma, mb = a.model, b.model
+    return (ma.window, ma.fps, ma.scene) == (mb.window, mb.fps, mb.scene)
 
 
 def check_split(data: WindowDataset, meta: dict, source: Path) -> None:
@@ -158,9 +159,9 @@ def check_split(data: WindowDataset, meta: dict, source: Path) -> None:
         )
 
 
-def _dataset(cache: MotionCache, cfg: S2FusionConfig, plan: Plan) -> WindowDataset:
+def _dataset(cache: MotionCache, cfg: RunConfig, plan: Plan) -> WindowDataset:
     return WindowDataset(
-        cache, cfg, val_fraction=plan.val_fraction, seed=plan.seed, stride=plan.stride
+        cache, cfg.model, val_fraction=plan.val_fraction, seed=plan.seed, stride=plan.stride
     )
 
 
@@ -175,8 +176,8 @@ def run(plan: Plan, cache: MotionCache, started: float, log: Log) -> dict[str, P
     if plan.precision == "tf32":
         torch.backends.cuda.matmul.allow_tf32 = True
         torch.backends.cudnn.allow_tf32 = True
-    cfg_s2, meta_s2 = recipe_config(plan.s2fusion, plan.overrides)
-    cfg_base, meta_base = recipe_config(plan.baseline, plan.overrides)
+    cfg_s2, meta_s2 = checkpoint_config(plan.s2fusion, plan.overrides)
+    cfg_base, meta_base = checkpoint_config(plan.baseline, plan.overrides)
     data_s2 = _dataset(cache, cfg_s2, plan)
     check_split(data_s2, meta_s2, plan.s2fusion)
     data_base = data_s2 if same_windows(cfg_s2, cfg_base) else _dataset(cache, cfg_base, plan)

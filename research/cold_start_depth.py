@@ -31,29 +31,31 @@ from torch import Tensor
 from model.baseline import Baseline
 from model.batch import Batch
 from model.dataset import WindowDataset
+from model.guidance import fk_positions
 from model.metrics import LOWER_JOINTS
-from model.s2fusion import S2Fusion, _fk_positions
+from model.s2fusion import S2Fusion
 from research.probe_inputs import add_arguments, load_inputs
 
 Errors = dict[str, float]
 
 
 def _errors(model: S2Fusion, motion: Tensor, target: Tensor, last: int) -> Errors:
-    e = (_fk_positions(motion, model.offsets)[:, -last:] - target).norm(dim=-1) * 1000.0
+    e = (fk_positions(motion, model.offsets)[:, -last:] - target).norm(dim=-1) * 1000.0
     lower = e[..., list(LOWER_JOINTS)].mean()
     return {"mpjpe_mm": round(float(e.mean()), 2), "lower_pe_mm": round(float(lower), 2)}
 
 
 def _sample(model: S2Fusion, b: Batch, seed: int) -> Tensor:
     g = torch.Generator().manual_seed(seed)
-    return model.sample(b.features, b.scene_points, generator=g, guidance=False, valid=b.mask)
+    sp = model.sampling.unguided()
+    return model.sample(b.features, b.scene_points, generator=g, sampling=sp, valid=b.mask)
 
 
 def _one_depth(
     model: S2Fusion, b: Batch, baseline: Baseline | None, last: int, seed: int
 ) -> dict[str, Errors]:
     with torch.inference_mode():
-        target = _fk_positions(b.motion, model.offsets)[:, -last:]
+        target = fk_positions(b.motion, model.offsets)[:, -last:]
         row = {"s2fusion": _errors(model, _sample(model, b, seed), target, last)}
         cond, _ = model.condition(b.features)
         z0 = torch.zeros(b.batch_size, model.prior.latent_dim)

@@ -32,12 +32,13 @@ from torch import Tensor
 
 from model.baseline import Baseline
 from model.dataset import WindowDataset
-from model.s2fusion import S2Fusion, _fk_positions
+from model.guidance import fk_positions
+from model.s2fusion import S2Fusion
 from research.probe_inputs import add_arguments, load_inputs
 
 
 def _errors(model: S2Fusion, motion: Tensor, target: Tensor) -> dict[str, float]:
-    e = (_fk_positions(motion, model.offsets) - target).norm(dim=-1) * 1000.0
+    e = (fk_positions(motion, model.offsets) - target).norm(dim=-1) * 1000.0
     last = e[:, -1].mean()
     return {"window_mm": round(float(e.mean()), 1), "last_frame_mm": round(float(last), 1)}
 
@@ -56,7 +57,7 @@ def probe(
     g = torch.Generator().manual_seed(seed)
     out: dict[str, object] = {"windows": len(pick)}
     with torch.inference_mode():
-        target = _fk_positions(batch.motion, model.offsets)
+        target = fk_positions(batch.motion, model.offsets)
         cond, _ = model.condition(batch.features)
         scene = model.encode_scene(batch.scene_points)
         prior = model.prior.sample(cond, g)
@@ -67,14 +68,12 @@ def probe(
         for t in ts:
             tt = torch.full((len(pick),), t, dtype=torch.long)
 
-            # In the diffusion's own space (standardised motion with diffusion.standardize).
             def denoise(x_t: Tensor, tt: Tensor = tt) -> dict[str, float]:
-                x0 = model.from_diffusion(model.denoiser(x_t, tt, cond, scene))
-                return _errors(model, x0, target)
+                return _errors(model, model.denoiser(x_t, tt, cond, scene), target)
 
             def noised(motion: Tensor, tt: Tensor = tt) -> Tensor:
-                x0 = model.to_diffusion(motion)
-                return model.diffusion.q_sample(x0, tt, torch.randn(x0.shape, generator=g))
+                noise = torch.randn(motion.shape, generator=g)
+                return model.diffusion.q_sample(motion, tt, noise)
 
             truth_t = noised(batch.motion)
             rows[str(t)] = {
@@ -84,23 +83,22 @@ def probe(
                 # x̃ = x_t/√ᾱ_t itself: what a denoiser that only copied its input would get
                 "copy_of_noised_ground_truth": _errors(
                     model,
-                    model.from_diffusion(truth_t / model.diffusion.alpha_bar[t].sqrt()),
+                    truth_t / model.diffusion.alpha_bar[t].sqrt(),
                     target,
                 ),
             }
         out["denoiser_one_step_at_t"] = rows
-        d = model.cfg.diffusion
+        sp = model.sampling.unguided()
         out["sampler"] = {
             "settings": {
-                "t_start": d.t_start,
-                "steps": d.steps,
-                "noise_init": d.noise_init,
-                "fusion_sigma": d.fusion_sigma,
+                "t_start": sp.t_start,
+                "steps": sp.steps,
+                "noise_init": sp.noise_init,
                 "guidance": False,
             },
             **_errors(
                 model,
-                model.sample(batch.features, batch.scene_points, generator=g, guidance=False),
+                model.sample(batch.features, batch.scene_points, generator=g, sampling=sp),
                 target,
             ),
         }

@@ -13,7 +13,8 @@ from typing import Any
 from drivers.calibration import Calibration, rest_stature
 from drivers.registry import open_source, schemes
 from model.body_scale import BodyScale
-from model.sampler import StreamingSampler
+from model.config import SamplerConfig, with_values
+from model.sampler import StreamingSampler, WindowModel
 from service import sources as _sources  # noqa: F401  (registers replay+hid:)
 from service.backend import make_backend
 from service.backend.ray_serve import RayOptions
@@ -23,7 +24,7 @@ from service.models import LoadedModel, ModelStore, shipped_checkpoint
 from service.outputs import OscOutput, open_outputs
 from service.paths import confine, source_file
 from service.scenes import SceneEntry, SceneStore, flat_floor, is_file_ref
-from service.schemas import OutputSpec, SessionCreate, SessionState
+from service.schemas import OutputSpec, SamplerOptions, SessionCreate, SessionState
 from service.session import RecordingInfo, Session, SessionConfig, recording_file_name
 from service.wire import PublishedFrame
 from service.worker import ModelWorker, StridePolicy
@@ -125,12 +126,8 @@ class SessionManager:
         )
         log.info("warming up the model (%s backend, %s runtime%s)",
                  st.model_backend, st.model_runtime, first)  # fmt: skip
-        self.worker.warm_up(
-            lambda: StreamingSampler(
-                model.model, scene, stride=1, steps=st.sampler_steps,
-                guidance=st.sampler_guidance,
-            )
-        )  # fmt: skip
+        sampling = dataclasses.replace(service_sampling(model.model.sampling, st), stride=1)
+        self.worker.warm_up(lambda: StreamingSampler(model.model, scene, sampling))
 
     async def stop(self) -> None:
         for session in list(self.sessions.values()):
@@ -152,14 +149,7 @@ class SessionManager:
             raise ValueError(f"session limit reached ({self.settings.max_sessions})")
         self._confine_paths(req)
         model = await asyncio.to_thread(self.models.resolve, req.checkpoint)
-        cfg = model.model.cfg
-        opts, st = req.sampler, self.settings
-        stride = opts.stride if opts.stride is not None else st.sampler_stride
-        if stride is not None and not 1 <= stride < cfg.window:
-            raise ValueError(f"sampler.stride must be in [1, {cfg.window - 1}], got {stride}")
-        steps = opts.steps if opts.steps is not None else st.sampler_steps
-        if steps is not None and steps > cfg.diffusion.t_start:
-            raise ValueError(f"sampler.steps must be ≤ {cfg.diffusion.t_start}, got {steps}")
+        sampling = session_sampling(model.model, self.settings, req.sampler)
         scene_ref = req.scene or ("floor" if model.model.uses_scene else None)
         entry = None
         if scene_ref is not None:
@@ -185,14 +175,12 @@ class SessionManager:
             scene=entry.scene if entry else None,
             scene_id=entry.id if entry else None,
             scene_hash=entry.sha256 if entry else "",
-            steps=steps,
-            stride=stride,
-            guidance=opts.guidance if opts.guidance is not None else st.sampler_guidance,
+            sampling=sampling,
             seed=self.settings.seed if req.sampler.seed is None else req.sampler.seed,
-            latency_budget_ms=opts.latency_budget_ms,
+            latency_budget_ms=req.sampler.latency_budget_ms,
             calibration=cal,
             body=_create_body(req),
-            estimate_body=st.body_estimate,
+            estimate_body=self.settings.body_estimate,
             name=req.name,
             hold_ms=self.settings.hold_ms,
             lost_ms=self.settings.lost_ms,
@@ -309,3 +297,25 @@ def _create_body(req: SessionCreate) -> BodyScale | None:
         return None
     value = b.scale if b.scale is not None else float(b.height_m or 0.0) / rest_stature()
     return BodyScale(value, "create")
+
+
+def service_sampling(checkpoint: SamplerConfig, settings: Settings) -> SamplerConfig:
+    """The checkpoint's sampling with the service's `sampler` settings over it."""
+    return with_values(checkpoint, settings.sampler)
+
+
+def session_sampling(model: WindowModel, settings: Settings, opts: SamplerOptions) -> SamplerConfig:
+    """A session's sampling: the service's, with the request's stride, steps and guidance
+    switch over it (guidance on is the checkpoint's own guidance)."""
+    own = model.sampling
+    base = service_sampling(own, settings)
+    if opts.guidance is not None:
+        on = opts.guidance
+        base = dataclasses.replace(base, guidance=own.guidance) if on else base.unguided()
+    stride = base.stride if opts.stride is None else opts.stride
+    if not 1 <= stride < model.cfg.window:
+        raise ValueError(f"sampler.stride must be in [1, {model.cfg.window - 1}], got {stride}")
+    steps = base.steps if opts.steps is None else opts.steps
+    if steps > base.t_start:
+        raise ValueError(f"sampler.steps must be ≤ {base.t_start}, got {steps}")
+    return dataclasses.replace(base, stride=stride, steps=steps)

@@ -53,8 +53,8 @@ class LoadedModel:
             untrained=self.untrained,
             config=cfg.name,
             window=cfg.window,
-            stride=cfg.stride,
-            steps=cfg.diffusion.steps,
+            stride=self.model.sampling.stride,
+            steps=self.model.sampling.steps,
             uses_scene=self.model.uses_scene,
         )
 
@@ -72,7 +72,7 @@ def untrained_model(config: str = "realtime", seed: int = 0) -> LoadedModel:
     cfg = get_config(config)
     with torch.random.fork_rng():
         torch.manual_seed(seed)
-        model = S2Fusion(cfg).eval()
+        model = S2Fusion(cfg.model, cfg.sampler).eval()
     digest = hashlib.sha256(f"untrained:{config}:{seed}".encode()).hexdigest()
     return LoadedModel(model, f"untrained:{config}", digest, True, {"seed": seed})
 

@@ -34,6 +34,7 @@ from drivers.clock import ClockOffsetEstimator
 from drivers.ingest import IngestSource, ingest_status
 from drivers.pump import pump
 from model.body_scale import BodyScale, StatureEstimator
+from model.config import SamplerConfig
 from model.sampler import StreamingSampler as SessionSampler
 from model.scene import Scene
 from replay import schemas as sc
@@ -69,9 +70,7 @@ class SessionConfig:
     scene: Scene | None
     scene_id: str | None
     scene_hash: str = ""  # the scene's content hash, computed once by the scene store
-    steps: int | None = None
-    stride: int | None = None
-    guidance: bool = True
+    sampling: SamplerConfig | None = None  # None: the checkpoint's own
     seed: int = 0
     latency_budget_ms: float | None = None  # None: the worker's (the latency_budget_ms setting)
     calibration: Calibration | None = None
@@ -141,6 +140,7 @@ class Session:
         self.state = SessionState.STARTING
         self.reason: str | None = None
         cfg = config.model.model.cfg
+        self.sampling = config.sampling or config.model.model.sampling
         self.assembler = FrameAssembler(
             AssemblerConfig(
                 fps=round(cfg.fps),
@@ -152,7 +152,7 @@ class Session:
         # Frames leave the model in bursts: `stride` frames (raised under load), or up to the
         # worker's backlog cap when it catches up. A queue shorter than a burst would drop frames
         # even for a client that keeps up, so it holds at least one largest burst plus a stride.
-        stride = max(config.stride or cfg.stride, worker.policy.max_stride)
+        stride = max(self.sampling.stride, worker.policy.max_stride)
         queue = max(config.hub_queue, min(worker.max_backlog, cfg.window - 1) + stride)
         self.hub = Hub(queue=queue, resume_frames=config.resume_frames)
         self.calibration = config.calibration
@@ -185,10 +185,8 @@ class Session:
         return SessionSampler(
             c.model.model,
             c.scene,  # the feet stand on it; only a model that reads it gets crops
+            self.sampling,
             seed=c.seed,
-            stride=c.stride,
-            guidance=c.guidance,
-            steps=c.steps,
             body=self._body_source(),
         )
 
@@ -507,14 +505,14 @@ class Session:
     def _sampler_status(self) -> SamplerStatus:
         st = self.job.stats
         return SamplerStatus(
-            steps=self.config.steps,
+            steps=self.sampling.steps,
             stride=self.job.base_stride,
             stride_effective=self.job.stride,
             max_adaptive_stride=self.worker.max_stride_for(self.job),
             latency_budget_ms=self.worker.budget_ms(self.job),
             stride_raises=st.stride_raises,
             stride_falls=st.stride_falls,
-            guidance=self.config.guidance,
+            guidance=self.sampling.guided,
         )
 
     def _frame_counters(self) -> FrameCounters:

@@ -2,7 +2,7 @@
 
 s2stream evaluate --data ../shared/data/mocap/cmu-02 --out metrics.json --save-predictions p.npz
 s2stream evaluate --split val --checkpoint c.pt --data .../bandai-namco-1 .../bandai-namco-2 \
-    --out val.json --set use_prior=false --stride 30
+    --out val.json --set use_prior=false --set guidance.phase=on --stride 30
 """
 
 from __future__ import annotations
@@ -10,11 +10,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-# The keys of model.eval_batch.OVERRIDE_KEYS (kept literal: the CLI imports no torch to start).
-SET_KEYS = (
-    "use_prior, guidance.penetration, guidance.phase, diffusion.steps, stride, "
-    "scene.floor_anchor, prior.temperature, align_hands, align_feet"
-)
+from model.config import SamplerConfig, setting_keys
+
+SET_KEYS = ", ".join(setting_keys(SamplerConfig()))
 
 # The shipped checkpoint (used when --checkpoint is not given).
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "s2fusion.pt"
@@ -96,7 +94,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help=f"inference override of the checkpoint's config (repeatable); keys: {SET_KEYS}",
+        help=f"a sampler setting over the checkpoint's own (repeatable); keys: {SET_KEYS}",
     )
     p.add_argument("--stride", type=int, default=None, help="frames per window run (streaming)")
     p.add_argument("--steps", type=int, default=None, help="diffusion sampling steps K")
@@ -109,7 +107,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from model.checkpoint import load_checkpoint
-    from model.eval_batch import InferenceSettings, apply, parse_overrides
+    from model.config import parse_pairs
+    from model.eval_batch import InferenceSettings, apply
     from model.evaluate import evaluate, format_table, val_files, write_outputs
     from model.scene import load_scene
 
@@ -124,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
         stride=args.stride,
         steps=args.steps,
         guidance=not args.no_guidance,
-        overrides=parse_overrides(args.overrides),
+        overrides=parse_pairs(args.overrides),
     )
     model, meta = load_checkpoint(ckpt)
     apply(model, settings)

@@ -4,6 +4,7 @@ s2stream train all --data ../shared/data/mocap --config realtime --out runs/rt -
 s2stream train denoiser --data clips/ --out runs/rt --resume
 s2stream train baseline --data clips/ --out runs/ft --config checkpoints/baseline.pt \
     --init-from checkpoints/baseline.pt --steps 500 --set train.mirror=0.5
+s2stream train --recipe s2fusion --data ../shared/data/mocap/bandai-namco-* --out runs/shipped
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from model.config import S2FusionConfig
+    from model.config import RunConfig
+    from model.train import LoopSettings
 
 PARTS = ("prior", "pae", "denoiser", "baseline", "all")
 
@@ -29,7 +31,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "tracker noise (docs/training.md). Checkpoints, optimizer state and a loss history "
         "(history.jsonl) go to --out; --resume continues from them.",
     )
-    p.add_argument("part", choices=PARTS, help="what to train")
+    p.add_argument("part", choices=PARTS, nargs="?", help="what to train (or give --recipe)")
+    p.add_argument(
+        "--recipe",
+        default=None,
+        metavar="NAME",
+        help="replay a shipped run's stages instead (recipes/NAME.py: s2fusion, baseline, "
+        "full_200, no_scene_200, no_pae_200) into OUT/NAME; --config, --set, --steps, --resume "
+        "and the part do not apply (the recipe says them; a rerun continues where it stopped)",
+    )
     p.add_argument(
         "--data", type=Path, nargs="+", required=True, help="mocap files or folders (recursive)"
     )
@@ -72,9 +82,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="change a config setting (repeatable), e.g. --set use_scene=false for an ablation, "
-        "--set train.mirror=0.5 for an augmentation; dotted keys reach sections "
-        "(guidance.beta=0.02); ignored on --resume of a checkpoint",
+        help="change a config setting (repeatable): model.use_scene=false for an ablation, "
+        "train.mirror=0.5 for an augmentation, sampler.t_start=40; dotted keys reach sections. "
+        "On --resume only train.* and sampler.* settings apply (to the run's own config): the "
+        "architecture is fixed with the weights",
     )
     p.add_argument(
         "--init-from",
@@ -91,14 +102,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="pae,prior",
         help="comma-separated parts copied by --init-from: pae, prior, denoiser (default: "
         "%(default)s)",
-    )
-    p.add_argument(
-        "--denoiser-from",
-        type=Path,
-        default=None,
-        metavar="BASELINE_CKPT",
-        help="start a denoiser that has not trained yet from this baseline checkpoint's "
-        "transformer (same sizes; its x_t, PAE and scene inputs start with no effect)",
     )
     p.add_argument("--log-every", type=int, default=20, help="steps between progress lines")
     p.add_argument("--val-every", type=int, default=200, help="steps between validations")
@@ -118,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
 
     from model.config import with_overrides
     from model.dataset import WindowDataset, build_cache
-    from model.train import LoopSettings, train
+    from model.train import train
 
     if args.snapshot_every < 0:
         raise ValueError(f"--snapshot-every must be >= 0, got {args.snapshot_every}")
@@ -126,6 +129,10 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None and value <= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
+    if (args.part is None) == (args.recipe is None):
+        raise ValueError("give the part to train or --recipe NAME (not both)")
+    if args.recipe is not None:
+        return _run_recipe(args)
     cfg = with_overrides(_base_config(args.config), args.overrides)
     init_parts = tuple(x.strip() for x in args.init_parts.split(",") if x.strip())
     unknown = sorted(set(init_parts) - {"pae", "prior", "denoiser"})
@@ -133,22 +140,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--init-parts: unknown part(s) {unknown}; expected pae, prior, denoiser")
     if args.init_from is not None and not args.init_from.is_file():
         raise ValueError(f"--init-from: no checkpoint at {args.init_from}")
-    if args.denoiser_from is not None and not args.denoiser_from.is_file():
-        raise ValueError(f"--denoiser-from: no checkpoint at {args.denoiser_from}")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     cache = build_cache(
         args.data, args.cache or args.out / "cache", asf=args.asf, workers=args.workers
     )
     data = WindowDataset(
-        cache, cfg, val_fraction=args.val_fraction, seed=args.seed, stride=args.stride
-    )
-    loop = LoopSettings(
-        log_every=args.log_every,
-        val_every=args.val_every,
-        ckpt_every=args.ckpt_every,
-        snapshot_every=args.snapshot_every,
-        data_threads=max(0, args.data_threads),
+        cache, cfg.model, val_fraction=args.val_fraction, seed=args.seed, stride=args.stride
     )
     result = train(
         args.part,
@@ -160,17 +158,55 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         steps=args.steps,
         batch_size=args.batch_size,
-        loop=loop,
+        loop=_loop(args),
         init_from=args.init_from,
         init_parts=init_parts,  # checked above
-        denoiser_from=args.denoiser_from,
+        overrides=args.overrides,
     )
     for kind, path in result.checkpoints.items():
         print(f"{kind}: {path}")
     return 0
 
 
-def _base_config(name: str) -> S2FusionConfig:
+def _loop(args: argparse.Namespace) -> LoopSettings:
+    from model.train import LoopSettings
+
+    return LoopSettings(
+        log_every=args.log_every,
+        val_every=args.val_every,
+        ckpt_every=args.ckpt_every,
+        snapshot_every=args.snapshot_every,
+        data_threads=max(0, args.data_threads),
+    )
+
+
+def _run_recipe(args: argparse.Namespace) -> int:
+    import torch
+
+    from model.dataset import WindowDataset, build_cache
+    from model.recipe import RecipeRun, load_recipe, run_recipe
+
+    recipe = load_recipe(args.recipe)
+    if args.overrides or args.steps is not None or args.resume or args.init_from is not None:
+        raise ValueError("--recipe says its own --set, --steps, --resume and --init-from")
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    cache = build_cache(
+        args.data, args.cache or args.out / "cache", asf=args.asf, workers=args.workers
+    )
+    data = WindowDataset(
+        cache,
+        recipe.config().model,
+        val_fraction=args.val_fraction,
+        seed=args.seed,
+        stride=args.stride,
+    )
+    how = RecipeRun(data, args.out, loop=_loop(args), seed=args.seed)
+    print(f"{recipe.kind}: {run_recipe(recipe, how)}")
+    return 0
+
+
+def _base_config(name: str) -> RunConfig:
     """A named configuration, or the one stored in a checkpoint file."""
     from model.config import get_config
 
@@ -179,5 +215,7 @@ def _base_config(name: str) -> S2FusionConfig:
 
         if not Path(name).is_file():
             raise ValueError(f"--config: no checkpoint at {name}")
-        return load_checkpoint(name)[0].cfg
+        from model.checkpoint import run_config
+
+        return run_config(load_checkpoint(name)[1])
     return get_config(name)

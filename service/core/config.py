@@ -20,7 +20,15 @@ from pydantic_settings import (
     SettingsConfigDict,
 )
 
+from model.config import SamplerConfig, with_values
+
 LOOPBACK_HOSTS = ("127.0.0.1", "::1", "localhost")
+SERVICE_SAMPLER: dict[str, Any] = {
+    "stride": 1,
+    "steps": 1,
+    "guidance.penetration": False,
+    "guidance.phase": False,
+}
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -59,13 +67,12 @@ class Settings(BaseSettings):
     # Hub: per-subscriber queue (latest frame wins past it) and the resume buffer.
     subscriber_queue: int = Field(default=8, ge=1)
     resume_frames: int = Field(default=300, ge=0)
-    # Sampler defaults for sessions that do not set them (None: the checkpoint config's). Stride 1
+    # The service's sampling: `SamplerConfig` settings (model/config.py) by dotted key, over the
+    # checkpoint's own; a session's request may change stride, steps and guidance again. Stride 1
     # publishes every frame as soon as it is assembled; one respaced step without guidance keeps
     # one window inside the 33 ms frame budget on two CPU cores (bench/latency.py). These are the
     # settings of the model card's "streaming (service)" row.
-    sampler_stride: int | None = Field(default=1, ge=1)
-    sampler_steps: int | None = Field(default=1, ge=1)
-    sampler_guidance: bool = False
+    sampler: dict[str, Any] = Field(default_factory=lambda: dict(SERVICE_SAMPLER))
     # A session told nothing of the user's size (no create body, no calibration) estimates it
     # from the standing head height (model.body_scale); false: the model's own body.
     body_estimate: bool = True
@@ -129,6 +136,12 @@ class Settings(BaseSettings):
     # state-changing request carrying `Origin` must come from. None: the service's own origins
     # (its loopback names on `port`), enforced in dev mode only; a list is enforced with tokens too.
     allowed_origins: list[str] | None = None
+
+    @field_validator("sampler")
+    @classmethod
+    def _sampler_settings(cls, v: dict[str, Any]) -> dict[str, Any]:
+        with_values(SamplerConfig(), v)  # unknown keys and bad values fail here, named
+        return v
 
     @field_validator("ingest_token", "subscribe_token", "admin_token")
     @classmethod

@@ -3,6 +3,7 @@ report.json / report.md / PNGs, missing checkpoints skipped, and a rerun skips f
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import json
 from pathlib import Path
@@ -51,12 +52,13 @@ def layout(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     (ckpts / "ablations").mkdir(parents=True)
     torch.manual_seed(0)
     data_info = {"val_clips": ["02_01"]}
-    save_checkpoint(ckpts / "s2fusion.pt", S2Fusion(tiny()), data=data_info)
-    save_checkpoint(ckpts / "baseline.pt", Baseline(tiny()), data=data_info)
-    save_checkpoint(ckpts / "ablations" / "full-200.pt", S2Fusion(tiny()))
-    no_scene = tiny()
-    no_scene.use_scene = False
-    save_checkpoint(ckpts / "ablations" / "no-scene-200.pt", S2Fusion(no_scene))
+    run = tiny()
+    sp, tc = run.sampler, run.train
+    save_checkpoint(ckpts / "s2fusion.pt", S2Fusion(run.model, sp), data=data_info, train=tc)
+    save_checkpoint(ckpts / "baseline.pt", Baseline(run.model, sp), data=data_info, train=tc)
+    save_checkpoint(ckpts / "ablations" / "full-200.pt", S2Fusion(run.model, sp), train=tc)
+    no_scene = dataclasses.replace(run.model, use_scene=False)
+    save_checkpoint(ckpts / "ablations" / "no-scene-200.pt", S2Fusion(no_scene, sp), train=tc)
     # no-pae-200.pt left out: its rows must be skipped with a warning.
     history = root / "history.jsonl"
     lines = [
@@ -105,9 +107,9 @@ def test_quick_report_end_to_end_and_resume(
     assert ("no-scene-200", -0.3) in shifts and ("full@stride8", 0.3) in shifts
     assert ("full@stride8-no-anchor", 0.3) in shifts
     bandai = report["sets"]["bandai"]
-    assert bandai["full@stride8"]["settings"]["scene.floor_anchor"] is True
-    assert bandai["full@stride8-no-anchor_up0.3m"]["settings"]["scene.floor_anchor"] is False
-    assert bandai["full-200"]["settings"]["prior.temperature"] == 0.0
+    assert bandai["full@stride8"]["settings"]["floor_anchor"] is True
+    assert bandai["full@stride8-no-anchor_up0.3m"]["settings"]["floor_anchor"] is False
+    assert bandai["full-200"]["settings"]["temperature"] == 0.0
     assert bandai["no-hand-alignment"]["settings"]["align_hands"] is False
     assert bandai["baseline-no-hand-alignment"]["settings"]["align_hands"] is False
     assert bandai["baseline@stride8"]["settings"]["align_hands"] is True
@@ -145,9 +147,11 @@ def test_bad_stride_and_history_are_clear_errors(layout: dict[str, Path]) -> Non
 def test_switch_rows_flip_the_shipped_setting(tmp_path: Path) -> None:
     """A model that ships with phase guidance off gets a with-phase-guidance row (turned on);
     the switches it ships on get no-* rows."""
-    cfg = tiny()
-    cfg.guidance.phase = False
-    save_checkpoint(tmp_path / "s2fusion.pt", S2Fusion(cfg))
+    run = tiny()
+    sp = dataclasses.replace(
+        run.sampler, guidance=dataclasses.replace(run.sampler.guidance, phase=False)
+    )
+    save_checkpoint(tmp_path / "s2fusion.pt", S2Fusion(run.model, sp), train=run.train)
     rows = {
         v.name: v.settings.overrides for v in eval_report._switch_rows(tmp_path / "s2fusion.pt", 8)
     }

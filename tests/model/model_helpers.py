@@ -13,7 +13,8 @@ import pytest
 import torch
 
 from model.batch import Batch
-from model.config import S2FusionConfig, tiny
+from model.config import ModelConfig, RunConfig, tiny
+from model.dataset import WindowDataset, build_cache
 from model.rotations import axis_angle_to_matrix, matrix_to_rot6d, quat_to_matrix
 from model.signals import normalize_window, tracker_features
 
@@ -38,11 +39,35 @@ def three_walk_clips(d: Path) -> Path:
     return d
 
 
-def tiny_config(**switches: bool) -> S2FusionConfig:
-    """The tiny config with ablation switches (use_prior, use_scene, use_pae) and guidance off."""
-    cfg = tiny()
-    g = dataclasses.replace(cfg.guidance, penetration=False, phase=False)
-    return dataclasses.replace(cfg, guidance=g, **switches)
+def two_walk_windows(factory: pytest.TempPathFactory) -> WindowDataset:
+    """The tiny model's windows of two copies of the bundled walk, one of them validation: the
+    training tests' data (a run saved by older code was made on exactly these)."""
+    d = factory.mktemp("mocap")
+    shutil.copy(CMU / "02.asf", d / "02.asf")
+    for i in (1, 2):
+        shutil.copy(CMU / "02_01.amc.gz", d / f"02_0{i}.amc.gz")
+    cache = build_cache([d], factory.mktemp("cache"), log=lambda m: None)
+    return WindowDataset(cache, tiny().model, val_fraction=0.5, seed=0, stride=4)
+
+
+MODEL_SWITCHES = ("use_scene", "use_pae")
+SAMPLER_SWITCHES = ("use_prior", "align_hands", "align_feet", "floor_anchor")
+
+
+def tiny_config(**switches: bool) -> RunConfig:
+    """The tiny config with guidance off and switches: use_scene, use_pae (the model's
+    ablations), use_prior, align_hands, align_feet, floor_anchor (the sampler's)."""
+    unknown = set(switches) - set(MODEL_SWITCHES) - set(SAMPLER_SWITCHES)
+    if unknown:
+        raise TypeError(f"tiny_config: unknown switch(es) {sorted(unknown)}")
+    run = tiny()
+    model = dataclasses.replace(
+        run.model, **{k: v for k, v in switches.items() if k in MODEL_SWITCHES}
+    )
+    sampler = dataclasses.replace(
+        run.sampler.unguided(), **{k: v for k, v in switches.items() if k in SAMPLER_SWITCHES}
+    )
+    return RunConfig(model, sampler, run.train)
 
 
 # Standing still: head at 1.6 m, hands in front at hip height, all facing +Z.
@@ -70,7 +95,7 @@ def swinging_legs(phase: torch.Tensor, n: int, fps: float = 30.0) -> torch.Tenso
     return matrix_to_rot6d(axis_angle_to_matrix(aa)).reshape(len(phase), n, 132)
 
 
-def random_batch(cfg: S2FusionConfig, b: int = 2, seed: int = 0, scene: bool = True) -> Batch:
+def random_batch(cfg: ModelConfig, b: int = 2, seed: int = 0, scene: bool = True) -> Batch:
     g = torch.Generator().manual_seed(seed)
     n = cfg.window
     return Batch(

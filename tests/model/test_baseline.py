@@ -11,7 +11,8 @@ from tests.model.model_helpers import one_thread, random_batch  # noqa: F401
 
 def test_shapes_and_known_frames() -> None:
     torch.manual_seed(0)
-    model = Baseline(tiny()).eval()
+    run = tiny()
+    model = Baseline(run.model, run.sampler).eval()
     x = torch.randn(2, 16, 54)
     assert model.predict(x).shape == (2, 16, 132)
     known = torch.randn(2, 16, 132)
@@ -25,13 +26,14 @@ def test_shapes_and_known_frames() -> None:
 
 def test_training_lowers_the_loss() -> None:
     torch.manual_seed(0)
-    model = Baseline(tiny())
+    run = tiny()
+    model = Baseline(run.model, run.sampler)
     batch = random_batch(model.cfg, b=4, scene=False)
     opt = torch.optim.AdamW(model.parameters(), 3e-3)
-    first, logs = model.loss(batch)
+    first, logs = model.loss(batch, run.train)
     assert set(logs) == {"rec", "fk"}
     for _ in range(40):
-        loss, _ = model.loss(batch)
+        loss, _ = model.loss(batch, run.train)
         opt.zero_grad()
         loss.backward()
         opt.step()

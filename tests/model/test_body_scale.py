@@ -48,8 +48,8 @@ def model() -> S2Fusion:
     """No scene feature: the same tracker inputs give the same rotations (a crop around the
     scaled body would draw other points); no hand alignment: its reach margin is in metres."""
     torch.manual_seed(0)
-    cfg = dataclasses.replace(tiny_config(use_scene=False), align_hands=False)
-    return S2Fusion(cfg).eval()
+    run = tiny_config(use_scene=False, align_hands=False)
+    return S2Fusion(run.model, run.sampler).eval()
 
 
 def test_model_space_is_a_scaling_about_the_floor_and_its_inverse() -> None:
@@ -149,7 +149,7 @@ def test_frames_drawn_for_another_size_are_not_kept(model: S2Fusion) -> None:
 
 
 def test_aligned_hands_reach_their_trackers_on_the_s_skeleton(model: S2Fusion) -> None:
-    aligned = S2Fusion(dataclasses.replace(model.cfg, align_hands=True))
+    aligned = S2Fusion(model.cfg, dataclasses.replace(model.sampling, align_hands=True))
     aligned.load_state_dict(model.state_dict())
     error = {}
     for s in (1.0, 0.9):

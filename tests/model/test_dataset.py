@@ -24,7 +24,7 @@ from model.dataset import (
 )
 from model.rotations import rot6d_to_matrix
 from model.scene_synthesis import contact_height
-from model.signals import HEIGHT_COLUMNS, heading_yaw
+from model.signals import HEIGHT_COLUMNS
 from model.skeleton import NUM_JOINTS, load_body
 from model.skeleton_torch import forward_kinematics
 from tests.model.model_helpers import three_walk_clips
@@ -105,7 +105,7 @@ def test_labels_give_strata(tmp_path: Path) -> None:
 
 
 def test_dataset_windows_never_share_clips(cache: MotionCache) -> None:
-    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.34, seed=0, stride=4)
+    ds = WindowDataset(cache, get_config("tiny").model, val_fraction=0.34, seed=0, stride=4)
     train_clips, val_clips = set(ds.train.clip.tolist()), set(ds.val.clip.tolist())
     assert len(val_clips) == 1 and len(train_clips) == 2 and not train_clips & val_clips
     n = cache.clip_length(0)
@@ -117,15 +117,14 @@ def test_short_clip_window_is_padded_and_masked(cache: MotionCache) -> None:
     idx = window_index(cache, np.array([0]), window=120, stride=10)
     n = cache.clip_length(0)
     assert idx.start.tolist() == [n - 120]  # one window, start padded
-    ds = WindowDataset(cache, get_config("realtime"), val_fraction=0.0)
+    ds = WindowDataset(cache, get_config("realtime").model, val_fraction=0.0)
     b = ds.batch(idx.clip, idx.start, np.random.default_rng(0), scene=False)
     assert b.mask.shape == (1, 120)
     assert (~b.mask[0, : 120 - n]).all() and b.mask[0, 120 - n :].all()
 
 
-@pytest.mark.parametrize("remove_yaw", [False, True])
-def test_batch_is_consistent_in_the_window_frame(cache: MotionCache, remove_yaw: bool) -> None:
-    cfg = dataclasses.replace(get_config("tiny"), remove_yaw=remove_yaw)
+def test_batch_is_consistent_in_the_window_frame(cache: MotionCache) -> None:
+    cfg = get_config("tiny").model
     ds = WindowDataset(cache, cfg, val_fraction=0.0, stride=4)
     b = ds.sample("train", 6, np.random.default_rng(1))
     assert b.features.shape == (6, 16, 54) and b.motion.shape == (6, 16, 132)
@@ -140,14 +139,12 @@ def test_batch_is_consistent_in_the_window_frame(cache: MotionCache, remove_yaw:
     # Motion (local 6D, joint 0 global) + root reproduce the target joints by FK.
     local = rot6d_to_matrix(b.motion.reshape(6, 16, NUM_JOINTS, 6))
     offsets = torch.tensor(load_body().offsets, dtype=torch.float32)
-    g_rot, fk = forward_kinematics(local, b.root, offsets)
+    _, fk = forward_kinematics(local, b.root, offsets)
     assert torch.allclose(fk, b.joints, atol=1e-4)
-    if remove_yaw:  # the head faces +Z at the window's first frame
-        assert torch.allclose(heading_yaw(g_rot[:, 0, 15]), torch.zeros(6), atol=1e-4)
 
 
 def test_world_offset_moves_floor_and_body_together(cache: MotionCache) -> None:
-    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    ds = WindowDataset(cache, get_config("tiny").model, val_fraction=0.0, stride=4)
     b = ds.sample("train", 16, np.random.default_rng(2))
     assert b.scene_points is not None
     heights, gaps = [], []
@@ -186,7 +183,7 @@ def test_real_bandai_clips_are_labelled_and_split_by_stratum(
     assert cache.num_clips == len(files) and not cache.skipped
     assert all("/content=" in s and "/style=" in s for s in cache.strata)
     assert len(set(cache.strata)) == len(files)  # each (content, style) pair is its own stratum
-    ds = WindowDataset(cache, get_config("realtime"), val_fraction=0.34, seed=0)
+    ds = WindowDataset(cache, get_config("realtime").model, val_fraction=0.34, seed=0)
     assert 1 <= ds.val_mask.sum() <= len(files) - 1
     b = ds.sample("train", 4, np.random.default_rng(0))
     assert torch.isfinite(b.features).all() and torch.isfinite(b.motion).all()
@@ -202,7 +199,7 @@ def test_taking_the_world_offset_back_out_restores_the_captured_heights(
 ) -> None:
     """Each window carries its vertical offset; `without_world_offset` on chosen rows gives
     back the captured heights (trackers, joints, floor) and leaves the other rows lifted."""
-    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    ds = WindowDataset(cache, get_config("tiny").model, val_fraction=0.0, stride=4)
     clips, starts = ds.train.clip[:6], ds.train.start[:6]
     lifted = ds.batch(clips, starts, np.random.default_rng(4), scene=True)
     plain = ds.batch(clips, starts, np.random.default_rng(4), scene=True, augment=False)
@@ -224,7 +221,7 @@ def test_taking_the_world_offset_back_out_restores_the_captured_heights(
 def test_cold_start_windows_are_padded_like_the_streaming_sampler(cache: MotionCache) -> None:
     """`pad` turns a window into a stream's cold start: its first frames repeat the first real
     one and are masked; the real frames are the unpadded window's."""
-    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    ds = WindowDataset(cache, get_config("tiny").model, val_fraction=0.0, stride=4)
     clips, starts = ds.train.clip[:3], ds.train.start[:3]
     pad = np.array([0, 5, 15])
     plain = ds.batch(clips, starts, np.random.default_rng(0), scene=False, augment=False)
@@ -240,12 +237,12 @@ def test_cold_start_windows_are_padded_like_the_streaming_sampler(cache: MotionC
     assert not (~none.mask).any()  # (these clips are longer than the window)
 
 
-# Recorded with the dataset as it was before the augmentations existed (tiny config, yaw
-# removed, these three walk clips): a default config must give the same batches bit for bit,
-# and leave the generator where it left it.
+# Recorded with the dataset as it was before the augmentations existed (commit 079242a^: tiny
+# config, yaw kept, these three walk clips): a default config must give the same batches bit
+# for bit, and leave the generator where it left it.
 _BEFORE_AUGMENTATION = [
-    (dict(scene=True, cold_start=0.5), "423a79cac5533ceb", 2755218347450534414),
-    (dict(scene=False, offset=True), "6d3975cd3000418d", 3893328472462677366),
+    (dict(scene=True, cold_start=0.5), "bc7a49c57f0c35cd", 2755218347450534414),
+    (dict(scene=False, offset=True), "1c8d5113a1f361ae", 3893328472462677366),
 ]
 
 
@@ -261,8 +258,8 @@ def _digest(b: Batch) -> str:
 def test_a_default_config_gives_the_batches_of_before_the_augmentations(
     cache: MotionCache, kwargs: dict, digest: str, next_draw: int
 ) -> None:
-    cfg = dataclasses.replace(get_config("tiny"), remove_yaw=True)
-    ds = WindowDataset(cache, cfg, val_fraction=0.3, seed=0, stride=4)
+    cfg = get_config("tiny")
+    ds = WindowDataset(cache, cfg.model, val_fraction=0.3, seed=0, stride=4)
     for aug in (None, Augmentation.from_train(cfg.train)):
         rng = np.random.default_rng(5)
         b = ds.sample("train", 6, rng, augmentation=aug, **kwargs)
@@ -277,12 +274,10 @@ FULL = Augmentation(
 )  # fmt: skip
 
 
-@pytest.mark.parametrize("remove_yaw", [False, True])
 def test_augmented_batches_are_finite_and_their_joints_are_fk_on_their_skeleton(
-    cache: MotionCache, remove_yaw: bool
+    cache: MotionCache,
 ) -> None:
-    cfg = dataclasses.replace(get_config("tiny"), remove_yaw=remove_yaw)
-    ds = WindowDataset(cache, cfg, val_fraction=0.0, stride=4)
+    ds = WindowDataset(cache, get_config("tiny").model, val_fraction=0.0, stride=4)
     b = ds.sample("train", 8, np.random.default_rng(2), cold_start=0.5, augmentation=FULL)
     assert b.scale is not None and b.scale.shape == (8,)
     assert bool(((b.scale >= 0.85) & (b.scale <= 1.15)).all()) and b.scale.std() > 0
@@ -306,7 +301,7 @@ def _plain(ds: WindowDataset, clips: np.ndarray, starts: np.ndarray, aug: Augmen
 def test_mirrored_and_scaled_windows_are_the_reflected_and_scaled_ones(
     cache: MotionCache,
 ) -> None:
-    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    ds = WindowDataset(cache, get_config("tiny").model, val_fraction=0.0, stride=4)
     clips, starts = np.array([0, 1]), np.array([0, 20])
     plain = _plain(ds, clips, starts, Augmentation())
     mirrored = _plain(ds, clips, starts, Augmentation(mirror=1.0))
@@ -327,7 +322,7 @@ def test_mirrored_and_scaled_windows_are_the_reflected_and_scaled_ones(
 
 
 def test_a_time_warped_window_plays_the_clip_at_its_speed(cache: MotionCache) -> None:
-    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    ds = WindowDataset(cache, get_config("tiny").model, val_fraction=0.0, stride=4)
     clips = np.array([0, 0])
     plain = _plain(ds, clips, np.array([0, 16]), Augmentation())
     fast = _plain(ds, clips[:1], np.array([0]), Augmentation(speed=(2.0, 2.0)))
@@ -341,7 +336,7 @@ def test_a_time_warped_window_plays_the_clip_at_its_speed(cache: MotionCache) ->
 
 
 def test_tracker_noise_and_dropout_reach_the_features_only(cache: MotionCache) -> None:
-    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    ds = WindowDataset(cache, get_config("tiny").model, val_fraction=0.0, stride=4)
     clips, starts = np.array([0, 1, 2]), np.array([0, 8, 30])
     plain = _plain(ds, clips, starts, Augmentation())
     noisy = _plain(ds, clips, starts, Augmentation(pos_noise_m=0.01, rot_noise_deg=3.0))
@@ -354,7 +349,7 @@ def test_tracker_noise_and_dropout_reach_the_features_only(cache: MotionCache) -
 
 
 def test_validation_windows_are_never_augmented(cache: MotionCache) -> None:
-    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.34, seed=0, stride=4)
+    ds = WindowDataset(cache, get_config("tiny").model, val_fraction=0.34, seed=0, stride=4)
     with pytest.raises(ValueError, match="never augmented"):
         ds.sample("val", 2, np.random.default_rng(0), augmentation=FULL)
     assert ds.sample("val", 2, np.random.default_rng(0), augmentation=Augmentation()).scale is None
@@ -363,7 +358,7 @@ def test_validation_windows_are_never_augmented(cache: MotionCache) -> None:
 def test_batches_keep_their_scale_through_collate_and_the_offset_removal(
     cache: MotionCache,
 ) -> None:
-    ds = WindowDataset(cache, get_config("tiny"), val_fraction=0.0, stride=4)
+    ds = WindowDataset(cache, get_config("tiny").model, val_fraction=0.0, stride=4)
     rng = np.random.default_rng(0)
     scaled = ds.sample("train", 2, rng, scene=False, offset=True, augmentation=FULL)
     plain = ds.sample("train", 3, rng, scene=False, offset=True)

@@ -12,7 +12,7 @@ from tests.model.model_helpers import one_thread  # noqa: F401
 
 def _net(scene: bool = True) -> Denoiser:
     torch.manual_seed(0)
-    return Denoiser(tiny().denoiser, 57, 32 if scene else None).eval()
+    return Denoiser(tiny().model.denoiser, 57, 32 if scene else None).eval()
 
 
 def test_shapes_and_conditioning() -> None:

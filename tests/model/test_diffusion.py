@@ -51,16 +51,17 @@ def _oracle(x0: torch.Tensor):
 
 
 def test_oracle_sampling_returns_the_target_in_k_steps() -> None:
-    d = Diffusion(DiffusionConfig(steps=5, t_start=300))
+    d = Diffusion(DiffusionConfig())
     x0 = torch.randn(2, 8, 6)
     predict, calls = _oracle(x0)
-    out = d.sample(predict, torch.zeros_like(x0), generator=torch.Generator().manual_seed(0))
+    g = torch.Generator().manual_seed(0)
+    out = d.sample(predict, torch.zeros_like(x0), steps=5, t_start=300, generator=g)
     torch.testing.assert_close(out, x0)
     assert calls == [300, 240, 180, 120, 60]
 
 
 def test_fixed_seed_fixed_result_and_known_frames_kept() -> None:
-    d = Diffusion(DiffusionConfig(steps=4, t_start=200))
+    d = Diffusion(DiffusionConfig())
 
     def predict(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return 0.5 * x_t  # depends on the noise, so seeds matter
@@ -72,17 +73,19 @@ def test_fixed_seed_fixed_result_and_known_frames_kept() -> None:
 
     def run(seed: int) -> torch.Tensor:
         g = torch.Generator().manual_seed(seed)
-        return d.sample(predict, x_init, known=known, known_mask=mask, generator=g)
+        return d.sample(
+            predict, x_init, steps=4, t_start=200, known=known, known_mask=mask, generator=g
+        )
 
     a, b, c = run(1), run(1), run(2)
     assert torch.equal(a, b) and not torch.equal(a, c)
     torch.testing.assert_close(a[:, :4], known[:, :4])
     with pytest.raises(ValueError, match="together"):
-        d.sample(predict, x_init, known=known)
+        d.sample(predict, x_init, steps=4, t_start=200, known=known)
 
 
 def test_one_generator_per_row_makes_each_row_what_it_is_alone() -> None:
-    d = Diffusion(DiffusionConfig(steps=4, t_start=200))
+    d = Diffusion(DiffusionConfig())
 
     def predict(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return 0.5 * x_t  # row-wise, and depends on the noise
@@ -94,11 +97,19 @@ def test_one_generator_per_row_makes_each_row_what_it_is_alone() -> None:
     def gens(*seeds: int) -> list[torch.Generator]:
         return [torch.Generator().manual_seed(s) for s in seeds]
 
-    both = d.sample(predict, x_init, known=known, known_mask=mask, generator=gens(1, 2))
+    both = d.sample(
+        predict, x_init, steps=4, t_start=200, known=known, known_mask=mask, generator=gens(1, 2)
+    )
     for i, seed in enumerate((1, 2)):
         row = slice(i, i + 1)
         alone = d.sample(
-            predict, x_init[row], known=known[row], known_mask=mask[row], generator=gens(seed)
+            predict,
+            x_init[row],
+            steps=4,
+            t_start=200,
+            known=known[row],
+            known_mask=mask[row],
+            generator=gens(seed),
         )
         assert torch.equal(both[row], alone)
     one = torch.Generator().manual_seed(1)
@@ -108,7 +119,7 @@ def test_one_generator_per_row_makes_each_row_what_it_is_alone() -> None:
 
 
 def test_inpainting_feeds_the_noised_known_frames_to_the_network() -> None:
-    d = Diffusion(DiffusionConfig(steps=3, t_start=30))
+    d = Diffusion(DiffusionConfig())
     known = torch.full((1, 6, 2), 5.0)
     mask = torch.tensor([[True, True, False, False, False, False]])
     seen: list[torch.Tensor] = []
@@ -117,7 +128,7 @@ def test_inpainting_feeds_the_noised_known_frames_to_the_network() -> None:
         seen.append(x_t.clone())
         return torch.zeros_like(x_t)
 
-    d.sample(predict, torch.zeros(1, 6, 2), known=known, known_mask=mask)
+    d.sample(predict, torch.zeros(1, 6, 2), steps=3, t_start=30, known=known, known_mask=mask)
     # At low noise the kept frames carry their value (√ᾱ·5 plus small noise); the rest do not.
     last = seen[-1]
     assert (last[:, :2] > 3.0).all() and (last[:, 2:].abs() < 3.0).all()
@@ -144,7 +155,7 @@ def test_focused_timesteps_fall_in_the_jump_start_range() -> None:
 
 
 def test_without_noise_init_the_first_step_sees_x_init_itself() -> None:
-    d = Diffusion(DiffusionConfig(steps=1, t_start=40))
+    d = Diffusion(DiffusionConfig())
     x_init = torch.randn(2, 8, 6)
     seen: list[torch.Tensor] = []
 
@@ -153,19 +164,6 @@ def test_without_noise_init_the_first_step_sees_x_init_itself() -> None:
         return x_t
 
     g = torch.Generator().manual_seed(0)
-    d.sample(predict, x_init, generator=g, noise_init=False)
-    d.sample(predict, x_init, generator=g)  # the default: noised to t_start first
+    d.sample(predict, x_init, steps=1, t_start=40, generator=g, noise_init=False)
+    d.sample(predict, x_init, steps=1, t_start=40, generator=g)  # default: noised to t_start
     assert torch.equal(seen[0], x_init) and not torch.allclose(seen[1], x_init, atol=1e-2)
-
-
-def test_fusion_trusts_the_observation_at_low_noise_and_the_estimate_at_high() -> None:
-    d = Diffusion(DiffusionConfig())
-    x_t, g = torch.randn(3, 4, 6), torch.randn(3, 4, 6)
-    t = torch.tensor([0, 40, 999])
-    out = d.fuse(x_t, t, g, 0.09)
-    ab = d.alpha_bar[t]
-    x_tilde = x_t / ab.sqrt()[:, None, None]
-    var = (1 - ab) / ab
-    c = (0.0081 / (0.0081 + var))[:, None, None]
-    torch.testing.assert_close(out, c * x_tilde + (1 - c) * g, atol=1e-4, rtol=1e-4)
-    assert float(c[0]) > 0.99 and 0.4 < float(c[1]) < 0.8 and float(c[2]) < 1e-3

@@ -12,7 +12,7 @@ import torch
 
 from model.baseline import Baseline
 from model.checkpoint import load_checkpoint, save_checkpoint
-from model.config import get_config
+from model.config import get_config, setting_keys
 from model.data.readers import read_mocap
 from model.data.retarget import retarget
 from model.evaluate import (
@@ -35,18 +35,19 @@ from tests.model.model_helpers import one_thread  # noqa: F401
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
 CLIP = ASSETS / "cmu" / "02_01.amc.gz"
 SHIPPED = ASSETS.parent / "checkpoints"
+TINY = get_config("tiny")
 
 
 @pytest.fixture(scope="module")
 def model() -> S2Fusion:
     torch.manual_seed(0)
-    return S2Fusion(get_config("tiny")).eval()
+    return S2Fusion(TINY.model, TINY.sampler).eval()
 
 
 @pytest.fixture(scope="module")
 def checkpoint(model: S2Fusion, tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("ckpt") / "s2fusion.pt"
-    save_checkpoint(path, model)
+    save_checkpoint(path, model, train=TINY.train)
     return path
 
 
@@ -54,7 +55,7 @@ def checkpoint(model: S2Fusion, tmp_path_factory: pytest.TempPathFactory) -> Pat
 def test_ground_truth_is_the_retargeted_clip(model: S2Fusion) -> None:
     # Without the foot alignment, which lifts the whole body when a random-weight pose puts a
     # hip under the floor (the legs cannot reach above it).
-    plain = S2Fusion(dataclasses.replace(model.cfg, align_feet=False))
+    plain = S2Fusion(model.cfg, dataclasses.replace(model.sampling, align_feet=False))
     plain.load_state_dict(model.state_dict())
     res = evaluate_file(plain.eval(), CLIP)
     _, joints = retarget(read_mocap(CLIP)).fk()
@@ -98,7 +99,7 @@ def test_modes_and_report_layout(model: S2Fusion, tmp_path: Path) -> None:
 def test_scene_file_and_baseline(tmp_path: Path) -> None:
     room = load_scene(ASSETS / "habitat" / "simple_room.glb", up_axis="z", n_points=20_000)
     torch.manual_seed(0)
-    base = Baseline(get_config("tiny")).eval()
+    base = Baseline(TINY.model, TINY.sampler).eval()
     res = evaluate_file(base, CLIP, scene=room)
     assert np.isfinite(res.metrics["mpjpe_mm"]) and "penetration_pct" in res.metrics
 
@@ -108,7 +109,7 @@ def test_the_baseline_stands_on_the_clips_floor_wherever_it_is() -> None:
     is not at 0, and the lifted one 0.3 m above it): the shipped baseline's published feet stay
     out of the floor. (Aligned to y = 0 they were under it in 100 % and 58 % of the frames.)"""
     base, _ = load_checkpoint(SHIPPED / "baseline.pt")
-    assert base.cfg.align_feet
+    assert base.sampling.align_feet
     for offset in (0.0, 0.3):
         res = evaluate_file(base, CLIP, seed=1, mode="streaming", world_offset=offset)
         assert res.metrics["gt_penetration_pct"] == 0.0
@@ -149,7 +150,7 @@ def test_split_val_maps_clip_names_to_files(
     """`--split val` evaluates exactly the checkpoint's data.val_clips (dataset naming: the file
     name up to its first dot), with --set / --stride / --no-guidance recorded in the JSON."""
     ckpt = tmp_path / "s2fusion.pt"
-    save_checkpoint(ckpt, model, data={"val_clips": ["02_01"]})
+    save_checkpoint(ckpt, model, data={"val_clips": ["02_01"]}, train=TINY.train)
     out = tmp_path / "val.json"
     argv = ["evaluate", "--split", "val", "--checkpoint", str(ckpt), "--out", str(out)]
     extra = ["--data", str(CLIP.parent), "--set", "use_prior=false", "--stride", "16"]
@@ -162,11 +163,13 @@ def test_split_val_maps_clip_names_to_files(
     assert settings["use_prior"] is False and settings["overrides"] == {"use_prior": False}
     assert len(report["per_joint_mpjpe_mm"]) == 22
 
-    save_checkpoint(ckpt, model, data={"val_clips": ["02_01", "dataset-1_bow_active_001"]})
+    save_checkpoint(
+        ckpt, model, data={"val_clips": ["02_01", "dataset-1_bow_active_001"]}, train=TINY.train
+    )
     assert main([*argv, *extra]) == 2
     err = capsys.readouterr().err
     assert "1 of the 2 validation clips are not under" in err and "dataset-1_bow" in err
-    save_checkpoint(ckpt, model)
+    save_checkpoint(ckpt, model, train=TINY.train)
     assert main([*argv, *extra]) == 2
     assert "records no data.val_clips" in capsys.readouterr().err
 
@@ -177,7 +180,11 @@ def test_cli_refuses_unknown_override(
     argv = ["evaluate", "--data", str(CLIP), "--checkpoint", str(checkpoint)]
     assert main([*argv, "--out", str(tmp_path / "m.json"), "--set", "window=8"]) == 2
     err = capsys.readouterr().err
-    assert "window=8" in err and cli_evaluate.SET_KEYS in err
+    assert "override 'window': no setting 'window'" in err
+    # It names the sampler's settings (those of the CLI's help that are not in a section).
+    here = [k for k in cli_evaluate.SET_KEYS.split(", ") if "." not in k]
+    assert all(k in err for k in here) and "guidance.…" in err
+    assert here == [k for k in setting_keys(TINY.sampler) if "." not in k]
 
 
 def test_penetration_sdf_prefilter_matches_the_exact_distance() -> None:

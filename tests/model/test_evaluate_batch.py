@@ -5,21 +5,16 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import torch
 
 from model.baseline import Baseline
-from model.config import tiny
-from model.eval_batch import (
-    OVERRIDE_KEYS,
-    ClipJob,
-    InferenceSettings,
-    apply,
-    parse_overrides,
-    run_batched,
-)
+from model.config import SamplerConfig, parse_pairs, setting_keys, tiny
+from model.diffusion import Diffusion
+from model.eval_batch import ClipJob, InferenceSettings, apply, run_batched
 from model.evaluate import GroundTruth, clip_scene, load_ground_truth
 from model.s2fusion import S2Fusion
 from model.sampler import run_offline
@@ -27,6 +22,11 @@ from service.cli import evaluate as cli_evaluate
 from tests.model.model_helpers import one_thread  # noqa: F401
 
 CLIP = Path(__file__).resolve().parents[2] / "assets" / "cmu" / "02_01.amc.gz"
+TINY = tiny()
+
+
+def _s2fusion() -> S2Fusion:
+    return S2Fusion(TINY.model, TINY.sampler)
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ ROUNDING_ROT = 1e-3
 @pytest.mark.parametrize("stride", [None, 16])  # the config's 4 (streaming) and the window
 def test_batched_equals_unbatched(clips: list[GroundTruth], stride: int | None) -> None:
     torch.manual_seed(0)
-    model = S2Fusion(tiny()).eval()  # guidance on: penetration and phase
+    model = _s2fusion().eval()  # guidance on: penetration and phase
     settings = InferenceSettings(stride=stride)
     jobs = _jobs(clips, with_scene=True)
     done: list[int] = []
@@ -85,7 +85,7 @@ def test_batched_equals_unbatched(clips: list[GroundTruth], stride: int | None) 
 
 def test_one_batched_window_is_rounding_close() -> None:
     torch.manual_seed(0)
-    model = S2Fusion(tiny()).eval()
+    model = _s2fusion().eval()
     feats, pts = torch.randn(2, 16, 54), torch.randn(2, 128, 3)
 
     def gen(seed: int) -> torch.Generator:
@@ -98,7 +98,7 @@ def test_one_batched_window_is_rounding_close() -> None:
 
 def test_baseline_batched_equals_unbatched(clips: list[GroundTruth]) -> None:
     torch.manual_seed(1)
-    model = Baseline(tiny()).eval()
+    model = Baseline(TINY.model, TINY.sampler).eval()
     jobs = _jobs(clips, with_scene=False)
     batched = run_batched(model, jobs, seed=0, batch=3)
     for job, got in zip(jobs, batched, strict=True):
@@ -106,26 +106,41 @@ def test_baseline_batched_equals_unbatched(clips: list[GroundTruth]) -> None:
         assert np.abs(got.joints - ref.joints).max() < 1e-5  # no noise: one pass per window
 
 
-def test_overrides_reach_the_model() -> None:
-    model = S2Fusion(tiny())
-    over = parse_overrides(
+def test_overrides_reach_the_model(monkeypatch: pytest.MonkeyPatch) -> None:
+    model = _s2fusion()
+    over = parse_pairs(
         [
             "use_prior=false",
             "guidance.phase=off",
-            "diffusion.steps=2",
+            "steps=2",
             "stride=8",
-            "scene.floor_anchor=off",
-            "prior.temperature=0.5",
+            "floor_anchor=off",
+            "temperature=0.5",
         ]
     )
     used = apply(model, InferenceSettings(overrides=over))
-    assert model.cfg.use_prior is False and model.cfg.guidance.phase is False
-    assert model.cfg.scene.floor_anchor is False and model.cfg.prior.temperature == 0.5
-    assert used["scene.floor_anchor"] is False and used["prior.temperature"] == 0.5
-    assert model.cfg.guidance.penetration is True  # untouched
-    assert model.cfg.stride == 8 and model.cfg.diffusion.steps == 2
-    assert model.diffusion.cfg.steps == 2  # the Diffusion's own copy follows
+    sp = model.sampling
+    assert sp.use_prior is False and sp.guidance.phase is False
+    assert sp.floor_anchor is False and sp.temperature == 0.5
+    assert used["floor_anchor"] is False and used["temperature"] == 0.5
+    assert sp.guidance.penetration is True  # untouched
+    assert sp.stride == 8 and sp.steps == 2
+    assert model.cfg == TINY.model  # the architecture is not an inference setting
+    # The model samples with its own settings: its diffusion runs the 2 steps.
+    steps: list[int] = []
+    real = Diffusion.sample
+
+    def spy(self: Diffusion, *args: Any, **kwargs: Any) -> torch.Tensor:
+        steps.append(kwargs["steps"])
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(Diffusion, "sample", spy)
+    model.eval().sample(torch.randn(1, 16, 54), torch.randn(1, 128, 3))
+    assert steps == [2]
     assert used["stride"] == 8 and used["steps"] == 2 and used["use_prior"] is False
+    # The report's flat settings: every sampler setting, the guidance switch, the overrides.
+    flat = set(setting_keys(sp))
+    assert set(used) == flat | {"guidance", "overrides"} and used["overrides"] == over
     shorthand = apply(model, InferenceSettings(stride=3, steps=1, guidance=False))
     assert shorthand["stride"] == 3 and shorthand["steps"] == 1
     assert shorthand["guidance.penetration"] is False
@@ -135,9 +150,9 @@ def test_overrides_change_the_output(clips: list[GroundTruth]) -> None:
     """use_prior=false really runs another sampler path (plain diffusion from noise)."""
     torch.manual_seed(0)
     job = _jobs(clips[1:2], with_scene=True)
-    base = run_batched(S2Fusion(tiny()).eval(), job, seed=0)[0]
+    base = run_batched(_s2fusion().eval(), job, seed=0)[0]
     torch.manual_seed(0)
-    model = S2Fusion(tiny()).eval()
+    model = _s2fusion().eval()
     apply(model, InferenceSettings(overrides={"use_prior": False}))
     other = run_batched(model, job, seed=0)[0]
     assert np.abs(base.joints - other.joints).max() > 1e-2
@@ -148,25 +163,31 @@ def test_overrides_change_the_output(clips: list[GroundTruth]) -> None:
 @pytest.mark.parametrize(
     ("item", "message"),
     [
-        ("window=8", "use_prior, guidance.penetration"),
+        ("window=8", "no setting 'window' \\(settings here: stride, steps, t_start"),
+        ("diffusion.steps=2", "no section 'diffusion'"),  # the keys from before the split
         ("use_prior", "KEY=VALUE"),
-        ("stride=abc", "needs an integer"),
-        ("use_prior=maybe", "true/false"),
-        ("prior.temperature=warm", "needs a number"),
+        ("stride=abc", "expected an integer"),
+        ("use_prior=maybe", "expected a boolean"),
+        ("temperature=warm", "expected a number"),
     ],
 )
 def test_bad_overrides_are_refused(item: str, message: str) -> None:
+    model = _s2fusion()
     with pytest.raises(ValueError, match=message):
-        parse_overrides([item])
+        apply(model, InferenceSettings(overrides=parse_pairs([item])))
+    assert model.sampling == TINY.sampler
 
 
 def test_out_of_range_override_names_the_field() -> None:
-    model = S2Fusion(tiny())
+    model = _s2fusion()
     with pytest.raises(ValueError, match="stride"):
         apply(model, InferenceSettings(overrides={"stride": 99}))
-    assert set(OVERRIDE_KEYS) == {
-        "use_prior", "guidance.penetration", "guidance.phase", "diffusion.steps", "stride",
-        "scene.floor_anchor", "prior.temperature", "align_hands", "align_feet",
-    }  # fmt: skip
-    assert dataclasses.is_dataclass(model.cfg)
-    assert ", ".join(OVERRIDE_KEYS) == cli_evaluate.SET_KEYS  # the CLI's help lists them all
+    assert model.sampling == TINY.sampler  # refused before it was set
+    # The settings an evaluation may change include the ones it always could (new names).
+    keys = setting_keys(SamplerConfig())
+    assert {
+        "use_prior", "guidance.penetration", "guidance.phase", "steps", "stride",
+        "floor_anchor", "temperature", "align_hands", "align_feet",
+    } <= set(keys)  # fmt: skip
+    assert dataclasses.is_dataclass(model.sampling)
+    assert ", ".join(keys) == cli_evaluate.SET_KEYS  # the CLI's help lists them all

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 import torch
 
-from model.config import S2FusionConfig, tiny, with_overrides
+from model.checkpoint import migrate_config
+from model.config import RunConfig, tiny, with_overrides
 from model.foot_align import (
     CHECKED_JOINTS,
     SUPPORT_RADIUS,
@@ -28,7 +29,7 @@ from model.foot_align import (
 from model.metrics import foot_skating_mm
 from model.rotations_np import axis_angle_to_matrix
 from model.s2fusion import S2Fusion
-from model.sampler import StreamingSampler, publish_window, run_offline
+from model.sampler import StreamingSampler, WindowRequest, publish_window, run_offline
 from model.scene import Scene
 from model.skeleton import forward_kinematics_np, load_body
 
@@ -216,10 +217,10 @@ def test_bad_input_is_refused() -> None:
 def _model(align_feet: bool = True) -> S2Fusion:
     """A tiny untrained model: its poses are arbitrary, so legs go anywhere."""
     torch.manual_seed(0)
-    cfg = tiny()
-    g = dataclasses.replace(cfg.guidance, penetration=False, phase=False)
-    cfg = dataclasses.replace(cfg, guidance=g, use_scene=False, align_feet=align_feet)
-    return S2Fusion(cfg).eval()
+    run = tiny()
+    cfg = dataclasses.replace(run.model, use_scene=False)
+    sampling = dataclasses.replace(run.sampler.unguided(), align_feet=align_feet)
+    return S2Fusion(cfg, sampling).eval()
 
 
 def _walking(t: int) -> tuple[np.ndarray, np.ndarray]:
@@ -265,6 +266,13 @@ def _upright_motion(window: int) -> torch.Tensor:
     return six.repeat(window, 22)
 
 
+def _switched(request: WindowRequest, *, hands: bool, feet: bool) -> WindowRequest:
+    """The request with the sampler's align_hands / align_feet switches set as given (what
+    `publish_window` reads)."""
+    sampling = dataclasses.replace(request.key.sampling, align_hands=hands, align_feet=feet)
+    return dataclasses.replace(request, key=request.key._replace(sampling=sampling))
+
+
 def test_the_hands_are_aligned_after_the_root_lift() -> None:
     model = _model()
     sampler = StreamingSampler(model, seed=0)
@@ -275,17 +283,14 @@ def test_the_hands_are_aligned_after_the_root_lift() -> None:
     request = sampler.prepare()
     assert request is not None
     motion = _upright_motion(model.cfg.window)
-    model.cfg = dataclasses.replace(model.cfg, align_hands=False)
-    lifted = publish_window(model, request, motion)
-    model.cfg = dataclasses.replace(model.cfg, align_feet=False)
-    unlifted = publish_window(model, request, motion)
+    lifted = publish_window(model, _switched(request, hands=False, feet=True), motion)
+    unlifted = publish_window(model, _switched(request, hands=False, feet=False), motion)
     assert (lifted.root[:, 1] > unlifted.root[:, 1] + 0.3).all()  # the root did rise
     # Trackers the lifted arms reach: a little towards each shoulder from the lifted wrist.
     wrists, shoulders = lifted.joints[:, [20, 21]], lifted.joints[:, [16, 17]]
     targets = (wrists + 0.2 * (shoulders - wrists)).astype(np.float32)
     request = dataclasses.replace(request, wrists_world=targets)
-    model.cfg = dataclasses.replace(model.cfg, align_feet=True, align_hands=True)
-    both = publish_window(model, request, motion)
+    both = publish_window(model, _switched(request, hands=True, feet=True), motion)
     np.testing.assert_allclose(both.joints[:, [20, 21]], targets, atol=1e-5)
     assert both.joints[:, CHECKED_JOINTS, 1].min() >= -1e-5
     _, fk = forward_kinematics_np(both.local_rot, both.root, OFFSETS)
@@ -295,7 +300,13 @@ def test_the_hands_are_aligned_after_the_root_lift() -> None:
 
 
 def test_configs_without_the_field_load_with_it_on_and_it_can_be_switched_off() -> None:
-    data = tiny().to_dict()
-    del data["align_feet"]
-    assert S2FusionConfig.from_dict(data).align_feet is True
-    assert with_overrides(tiny(), ["align_feet=false"]).align_feet is False
+    run = tiny()
+    data = run.to_dict()
+    del data["sampler"]["align_feet"]
+    assert RunConfig.from_dict(data).sampler.align_feet is True
+    # A version-1 (flat) config from before the field, as an old checkpoint stores it.
+    old = dataclasses.asdict(run.model) | {"stride": 4, "train": dataclasses.asdict(run.train)}
+    old["diffusion"] |= {"steps": 3, "t_start": 40}
+    assert RunConfig.from_dict(migrate_config(old)).sampler.align_feet is True
+    assert with_overrides(run.sampler, ["align_feet=false"]).align_feet is False
+    assert with_overrides(run, ["sampler.align_feet=false"]).sampler.align_feet is False

@@ -161,7 +161,7 @@ def test_ball_query_finds_what_the_kd_tree_finds_and_scenes_match(
         BallQuery(np.zeros((4, 2)))
     # The synthesized training scenes are the same with either.
     cache = synthetic_cache(clips=2)
-    data = WindowDataset(cache, tiny(), val_fraction=0.0)
+    data = WindowDataset(cache, tiny().model, val_fraction=0.0)
     joints = data.batch(np.array([0]), np.array([0]), rng, scene=False).joints[0].numpy()
     scenes = {}
     for name, tree in (("kd", synthesis.cKDTree), ("brute", BallQuery)):
@@ -175,7 +175,7 @@ def test_ball_query_finds_what_the_kd_tree_finds_and_scenes_match(
 
 @pytest.mark.parametrize("via_pipe", [False, True])
 def test_worker_processes_build_the_batches_built_inline(via_pipe: bool) -> None:
-    data = WindowDataset(synthetic_cache(), tiny(), val_fraction=0.1)
+    data = WindowDataset(synthetic_cache(), tiny().model, val_fraction=0.1)
     aug = Augmentation(mirror=0.5, speed=(0.8, 1.25), pos_noise_m=0.005, dropout=0.02)
 
     def make(step: int) -> Batch:
@@ -207,14 +207,15 @@ def gpu_inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """A tiny pack and tiny "shipped" checkpoints that record its validation clips."""
     d = tmp_path_factory.mktemp("gpu")
     write_pack(synthetic_cache(), d / "pack.npz")
-    data = WindowDataset(load_pack(d / "pack.npz"), tiny())
+    run = tiny()
+    data = WindowDataset(load_pack(d / "pack.npz"), run.model)
     torch.manual_seed(0)
-    s2, base = S2Fusion(tiny()), Baseline(tiny())
+    s2, base = S2Fusion(run.model, run.sampler), Baseline(run.model, run.sampler)
     steps = {"pae": 5, "prior": 6, "denoiser": 7}
     meta = {"done": list(steps), "steps": steps}
-    save_checkpoint(d / "s2.pt", s2, data=data.describe(), meta=meta)
+    save_checkpoint(d / "s2.pt", s2, data=data.describe(), meta=meta, train=run.train)
     meta = {"done": ["baseline"], "steps": {"baseline": 8}}
-    save_checkpoint(d / "base.pt", base, data=data.describe(), meta=meta)
+    save_checkpoint(d / "base.pt", base, data=data.describe(), meta=meta, train=run.train)
     return {"pack": d / "pack.npz", "s2": d / "s2.pt", "base": d / "base.pt"}
 
 

@@ -83,15 +83,16 @@ def test_no_guidance_when_both_off_or_no_scene() -> None:
 
 def test_phase_guidance_gradient_through_fk_and_the_pae() -> None:
     torch.manual_seed(0)
-    cfg = tiny_config()
-    cfg = dataclasses.replace(cfg, guidance=dataclasses.replace(cfg.guidance, phase=True))
-    model = S2Fusion(cfg).eval()
-    n = cfg.window
+    run = tiny_config()
+    sp = run.sampler
+    sp = dataclasses.replace(sp, guidance=dataclasses.replace(sp.guidance, phase=True))
+    model = S2Fusion(run.model, sp).eval()
+    n = run.model.window
     features = static_features(n)[None]
     motion = (_rest_motion(1, n) + 0.1 * torch.randn(1, n, 132)).requires_grad_(True)
     g_rot, joints = model.joints(motion, features)
     assert lower_body_signal(g_rot, joints, 30.0).shape == (1, n, 54)
-    loss_fn = model._guidance(features, model.normalize(features), None)
+    loss_fn = model._guidance(features, model.normalize(features), None, model.sampling)
     assert loss_fn is not None
     (grad,) = torch.autograd.grad(loss_fn(motion), motion)
     assert grad.abs().sum() > 0 and torch.isfinite(grad).all()
@@ -99,13 +100,14 @@ def test_phase_guidance_gradient_through_fk_and_the_pae() -> None:
 
 def test_guided_sampling_pushes_the_legs_out_of_the_floor() -> None:
     torch.manual_seed(0)
-    cfg = tiny_config(use_scene=False)
-    g = dataclasses.replace(cfg.guidance, penetration=True, alpha=5.0, radius=0.05)
-    model = S2Fusion(dataclasses.replace(cfg, guidance=g)).eval()
-    n = cfg.window
+    run = tiny_config(use_scene=False)
+    sp = run.sampler
+    g = dataclasses.replace(sp.guidance, penetration=True, alpha=5.0, radius=0.05)
+    model = S2Fusion(run.model, dataclasses.replace(sp, guidance=g)).eval()
+    n = run.model.window
     features = static_features(n)[None]
     gen = torch.Generator().manual_seed(0)
-    free = model.sample(features, None, generator=gen, guidance=False)
+    free = model.sample(features, None, generator=gen, sampling=model.sampling.unguided())
     _, joints = model.joints(free, features)
     floor = _floor(float(joints[0, :, 7, 1].mean()))
     gen = torch.Generator().manual_seed(0)

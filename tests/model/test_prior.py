@@ -13,10 +13,10 @@ COND = 57
 
 
 def test_shapes_and_deterministic_sample() -> None:
-    prior = MotionPrior(tiny().prior, COND).eval()
+    prior = MotionPrior(tiny().model.prior, COND).eval()
     motion, cond = torch.randn(3, 16, 132), torch.randn(3, 16, COND)
     mu, logvar = prior.encode(motion, cond)
-    assert mu.shape == logvar.shape == (3, tiny().prior.latent_dim)
+    assert mu.shape == logvar.shape == (3, tiny().model.prior.latent_dim)
     assert prior.decode(mu, cond).shape == (3, 16, 132)
     a = prior.sample(cond, torch.Generator().manual_seed(4))
     b = prior.sample(cond, torch.Generator().manual_seed(4))
@@ -32,7 +32,7 @@ def test_kl_is_zero_only_at_the_standard_normal() -> None:
 
 
 def test_invalid_frames_do_not_reach_the_latent() -> None:
-    prior = MotionPrior(tiny().prior, COND).eval()
+    prior = MotionPrior(tiny().model.prior, COND).eval()
     motion, cond = torch.randn(1, 16, 132), torch.randn(1, 16, COND)
     mask = torch.ones(1, 16, dtype=torch.bool)
     mask[:, :5] = False
@@ -45,13 +45,14 @@ def test_invalid_frames_do_not_reach_the_latent() -> None:
 
 def test_training_lowers_the_prior_loss() -> None:
     torch.manual_seed(0)
-    model = S2Fusion(tiny())
+    run = tiny()
+    model = S2Fusion(run.model, run.sampler)
     batch = random_batch(model.cfg, b=4)
     opt = torch.optim.AdamW(model.part_parameters("prior"), 3e-3)
-    first, logs = model.loss("prior", batch)
+    first, logs = model.loss("prior", batch, run.train)
     assert set(logs) == {"kl", "rec", "fk"}
     for _ in range(30):
-        loss, _ = model.loss("prior", batch)
+        loss, _ = model.loss("prior", batch, run.train)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -61,7 +62,7 @@ def test_training_lowers_the_prior_loss() -> None:
 
 
 def test_zero_temperature_decodes_the_mean_latent_whatever_the_seed() -> None:
-    prior = MotionPrior(tiny().prior, COND).eval()
+    prior = MotionPrior(tiny().model.prior, COND).eval()
     cond = torch.randn(2, 16, COND)
     a = prior.sample(cond, torch.Generator().manual_seed(4), temperature=0.0)
     b = prior.sample(cond, torch.Generator().manual_seed(5), temperature=0.0)

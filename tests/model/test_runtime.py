@@ -28,7 +28,8 @@ INT8_TOL = 0.15  # int8 moved the tiny random model's motion by ~0.04 (rot6d uni
 @pytest.fixture(scope="module")
 def model() -> S2Fusion:
     torch.manual_seed(0)
-    m = S2Fusion(tiny()).eval()
+    run = tiny()
+    m = S2Fusion(run.model, run.sampler).eval()
     # Feature statistics away from (0, 1), as a trained model has them.
     m.set_feature_stats(torch.linspace(-1.0, 1.0, 54), torch.linspace(0.2, 2.0, 54))
     return m
@@ -85,7 +86,7 @@ def sample(
             x.known,
             known_up_to(b, n, start),
             gens,
-            guidance=guidance,
+            sampling=None if guidance else model.sampling.unguided(),
             valid=x.valid,
             nets=nets,
         )
@@ -180,7 +181,7 @@ def test_a_second_build_loads_the_cached_graphs(
 
 
 def test_cache_keys_follow_the_weights(model: S2Fusion) -> None:
-    twin = S2Fusion(model.cfg).eval()
+    twin = S2Fusion(model.cfg, model.sampling).eval()
     twin.load_state_dict(model.state_dict())
     assert graph_key(twin, "denoise") == graph_key(model, "denoise")
     assert graph_key(model, "denoise") != graph_key(model, "prior_decode")
@@ -193,14 +194,12 @@ def test_cache_keys_follow_the_weights(model: S2Fusion) -> None:
 def test_an_unreadable_cache_file_is_exported_again(model: S2Fusion, tmp_path: Path) -> None:
     path = tmp_path / graph_key(model, "condition")
     path.write_bytes(b"not an onnx graph")
-    cfg = dataclasses.replace(model.cfg, use_prior=False)  # fewer graphs to export
-    lean = S2Fusion(cfg).eval()
-    lean.load_state_dict(model.state_dict())
-    nets = make_nets(lean, "onnx", cache_dir=tmp_path)
-    assert isinstance(nets, GraphNets) and set(nets.exported) == {"condition", "denoise"}
+    nets = make_nets(model, "onnx", cache_dir=tmp_path)
+    assert isinstance(nets, GraphNets)
+    assert set(nets.exported) == {"condition", "prior_decode", "denoise"}
     with torch.inference_mode():
         f = inputs(model, 2).features
-        assert max_diff(nets.condition(f)[0], lean.condition(f)[0]) < 1e-4
+        assert max_diff(nets.condition(f)[0], model.condition(f)[0]) < 1e-4
 
 
 # --- threads --------------------------------------------------------------------------------------
@@ -255,12 +254,13 @@ def test_bad_requests_are_refused(model: S2Fusion, monkeypatch: pytest.MonkeyPat
         make_nets(model, "tensorrt")
     with pytest.raises(ValueError, match="threads"):
         make_nets(model, "onnx", threads=0)
-    baseline = Baseline(tiny()).eval()
+    run = tiny()
+    baseline = Baseline(run.model, run.sampler).eval()
     assert make_nets(baseline, "torch") is None
     for runtime in ("compile", "onnx", "int8"):
         with pytest.raises(ValueError, match=f"runtime '{runtime}'.*Baseline.*'torch'"):
             make_nets(baseline, runtime)
-    training = S2Fusion(tiny()).train()
+    training = S2Fusion(run.model, run.sampler).train()
     with pytest.raises(ValueError, match=r"runtime 'onnx'.*eval\(\)"):
         make_nets(training, "onnx")
     real_find_spec = importlib.util.find_spec
@@ -280,7 +280,8 @@ def test_bad_requests_are_refused(model: S2Fusion, monkeypatch: pytest.MonkeyPat
 def test_compiled_denoiser_matches_torch_for_every_batch_and_start(model: S2Fusion) -> None:
     """Denoiser only (no prior, no PAE): the compiled graphs' warm-up is minutes on two cores."""
     torch.manual_seed(0)
-    lean = S2Fusion(dataclasses.replace(model.cfg, use_prior=False, use_pae=False)).eval()
+    cfg = dataclasses.replace(model.cfg, use_pae=False)
+    lean = S2Fusion(cfg, dataclasses.replace(model.sampling, use_prior=False)).eval()
     nets = make_nets(lean, "compile")
     for b, start in ((1, 15), (1, 0), (3, 15), (4, 6)):
         x = inputs(lean, b)

@@ -24,7 +24,6 @@ from model.rotations import matrix_to_rot6d, rot6d_to_matrix
 from model.s2fusion import S2Fusion
 from model.sampler import PoseFrame, StreamingSampler, WindowRequest, run_offline, sample_batch
 from model.scene import Scene
-from model.signals import denormalize_rotations
 from model.skeleton import HEAD
 from tests.model.model_helpers import (  # noqa: F401
     STATIC_POS,
@@ -39,9 +38,9 @@ from tests.model.model_helpers import (  # noqa: F401
 @pytest.fixture(scope="module")
 def trained() -> S2Fusion:
     torch.manual_seed(0)
-    cfg = tiny_config(use_prior=False, use_pae=False, use_scene=False)
-    cfg = dataclasses.replace(cfg, diffusion=dataclasses.replace(cfg.diffusion, steps=5))
-    model = S2Fusion(cfg)
+    run = tiny_config(use_prior=False, use_pae=False, use_scene=False)
+    cfg = run.model
+    model = S2Fusion(cfg, dataclasses.replace(run.sampler, steps=5))
     n, b = cfg.window, 32
     feats = static_features(n).expand(b, -1, -1)
     opt = torch.optim.AdamW(model.part_parameters("denoiser"), 2e-3)
@@ -49,7 +48,7 @@ def trained() -> S2Fusion:
         motion = swinging_legs(torch.rand(b) * 2 * math.pi, n)
         zeros = torch.zeros(b, n, 22, 3)
         batch = Batch(feats, motion, zeros, zeros[..., 0, :], None, torch.ones(b, n, dtype=bool))
-        loss, _ = model.loss("denoiser", batch)
+        loss, _ = model.loss("denoiser", batch, run.train)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -65,7 +64,7 @@ def _static(t: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _walking(t: int) -> tuple[np.ndarray, np.ndarray]:
-    """Trackers moving forward at 1 m/s and turning slowly (to exercise yaw removal)."""
+    """Trackers moving forward at 1 m/s and turning slowly."""
     pos, _ = _static(t)
     pos = pos.copy()
     pos[:, :, 2] += (np.arange(t) / 30.0)[:, None]
@@ -96,11 +95,8 @@ def test_window_seams_jump_less_with_inpainting(trained: S2Fusion) -> None:
     assert np.mean(jumps[True]) < np.mean(jumps[False])
 
 
-@pytest.mark.parametrize("remove_yaw", [False, True])
-def test_kept_frames_equal_the_published_ones(trained: S2Fusion, remove_yaw: bool) -> None:
-    model = S2Fusion(dataclasses.replace(trained.cfg, remove_yaw=remove_yaw))
-    model.load_state_dict(trained.state_dict())
-    sampler = StreamingSampler(model, seed=3)
+def test_kept_frames_equal_the_published_ones(trained: S2Fusion) -> None:
+    sampler = StreamingSampler(trained, seed=3)
     pos, quat = _walking(40)
     published: list[np.ndarray] = []  # world rot6d per frame
     checked = 0
@@ -113,13 +109,12 @@ def test_kept_frames_equal_the_published_ones(trained: S2Fusion, remove_yaw: boo
         kept = run.known_mask.nonzero().flatten()
         if len(kept):
             local = run.motion[kept].reshape(-1, 22, 6)
-            mats = rot6d_to_matrix(local.double())
-            mats[:, 0] = denormalize_rotations(mats[:, 0], run.frame).to(mats)
+            mats = rot6d_to_matrix(local.double())  # the window frame's rotations are the world's
             world = matrix_to_rot6d(mats).reshape(len(kept), -1).float().numpy()
             expected = np.stack(published[-len(kept) :])
             np.testing.assert_allclose(world, expected, atol=1e-5)
             # the kept frames are the ones just before the newest stride
-            assert int(kept[-1]) == model.cfg.window - len(out) - 1
+            assert int(kept[-1]) == trained.cfg.window - len(out) - 1
             checked += 1
         published += [_rot6d(f.local_rot) for f in out]
     assert checked >= 5
@@ -161,7 +156,8 @@ def test_cold_start_indices_times_flush_and_world_placement(trained: S2Fusion) -
 
 def test_scene_feature_cached_while_the_body_stays() -> None:
     torch.manual_seed(0)
-    model = S2Fusion(tiny_config())
+    run = tiny_config()
+    model = S2Fusion(run.model, run.sampler)
     sampler = StreamingSampler(model, _floor_scene(), seed=0)
     pos, quat = _static(16)
     for t in range(16):
@@ -178,7 +174,8 @@ def test_scene_feature_cached_while_the_body_stays() -> None:
 
 def test_run_offline_accepts_the_baseline() -> None:
     torch.manual_seed(0)
-    model = Baseline(tiny_config())
+    run = tiny_config()
+    model = Baseline(run.model, run.sampler)
     pos, quat = _walking(21)
     out = run_offline(model, pos, quat)
     assert out.joints.shape == (21, 22, 3) and out.rot6d.shape == (21, 132)
@@ -192,7 +189,8 @@ def test_run_offline_accepts_the_baseline() -> None:
 def full_model() -> S2Fusion:
     """Every part on (prior, PAE, scene) and both guidance losses: all noise and all batch maths."""
     torch.manual_seed(0)
-    return S2Fusion(tiny()).eval()
+    run = tiny()
+    return S2Fusion(run.model, run.sampler).eval()
 
 
 def _alone(
@@ -293,7 +291,7 @@ def test_sample_batch_refuses_windows_that_cannot_share_a_pass(trained: S2Fusion
     with pytest.raises(ValueError, match="batch_key"):
         sample_batch(trained, [plain, request(inpaint=False)])
     with pytest.raises(ValueError, match="another model"):
-        sample_batch(S2Fusion(trained.cfg).eval(), [plain])
+        sample_batch(S2Fusion(trained.cfg, trained.sampling).eval(), [plain])
     no_known = request(inpaint=False)
     assert no_known.known is None and no_known.known_mask is None
 
@@ -319,10 +317,7 @@ def _lifted_scene(scene: Scene, dy: float) -> Scene:
 
 
 def _anchored(model: S2Fusion, anchor: bool) -> S2Fusion:
-    cfg = model.cfg
-    out = S2Fusion(
-        dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, floor_anchor=anchor))
-    )
+    out = S2Fusion(model.cfg, dataclasses.replace(model.sampling, floor_anchor=anchor))
     out.load_state_dict(model.state_dict())
     return out.eval()
 
@@ -347,7 +342,8 @@ def test_window_heights_are_from_the_scene_floor_only_for_a_scene_model() -> Non
     pos, quat = _static(1)
     origins = {}
     for use_scene in (True, False):
-        sampler = StreamingSampler(S2Fusion(tiny_config(use_scene=use_scene)), scene, seed=0)
+        run = tiny_config(use_scene=use_scene)
+        sampler = StreamingSampler(S2Fusion(run.model, run.sampler), scene, seed=0)
         sampler.add(pos[0], quat[0])
         request = sampler.prepare()
         assert request is not None
@@ -359,7 +355,7 @@ def test_window_heights_are_from_the_scene_floor_only_for_a_scene_model() -> Non
 def test_published_wrists_are_on_their_trackers_when_aligned(
     trained: S2Fusion, align: bool
 ) -> None:
-    model = S2Fusion(dataclasses.replace(trained.cfg, align_hands=align))
+    model = S2Fusion(trained.cfg, dataclasses.replace(trained.sampling, align_hands=align))
     model.load_state_dict(trained.state_dict())
     pos, quat = _walking(12)
     pos[:, 1:, 1] = 1.25  # hands well within reach (at 1.0 m a bent spine puts them out of it)

@@ -11,13 +11,15 @@ model backend draws the same noise for a window) instead of one generator per sa
 generator put back, the new code met the old recording exactly), and when each scene crop's
 picks began to come from its own seed (`crop_seed`, so a crop is a function of its recipe and a
 backend holding the scene cuts the same points) instead of one generator per sampler (again,
-with that generator put back, the new code met the old recording exactly).
+with that generator put back, the new code met the old recording exactly). When the heading
+normalisation (an experiment) was removed, the two cases that used it were re-recorded without
+it by the code of the time; the other two cases' recordings came out unchanged.
 
-Random weights (seed 0) are enough: every published number passes through the whole path (ring,
+Random weights (seed 0) are enough: every published number passes through the whole path (window,
 normalisation, scene crop and cache, prior, denoiser, inpainting, guidance, FK), so an
-optimisation that changes any of it shows. Cases: the tiny config with yaw removal and guidance
-on, at stride 1 and at its own stride; the realtime config at stride 1, K=1 without guidance (the
-service's latency mode) and K=2 with guidance.
+optimisation that changes any of it shows. Cases: the tiny config with guidance on at stride 1,
+and at its own stride; the realtime config at stride 1, K=1 without guidance (the service's
+latency mode) and K=2 with guidance.
 
 Regenerate (only when a change of results is intended) with
 `.venv/bin/python -m tests.model.test_sampler_golden`.
@@ -33,7 +35,7 @@ import numpy as np
 import pytest
 import torch
 
-from model.config import S2FusionConfig, get_config
+from model.config import SamplerConfig, get_config
 from model.s2fusion import S2Fusion
 from model.sampler import StreamingSampler, run_offline
 from model.scene import Scene
@@ -43,17 +45,12 @@ from model.signals import WindowFrame
 GOLDEN = Path(__file__).parent / "golden" / "sampler_windows.npz"
 TOL = {"rot6d": 1e-4, "root": 1e-5, "joints": 1e-5}
 
-# name: (config, remove_yaw, frames, sampler options)
-CASES: dict[str, tuple[str, bool, int, dict[str, Any]]] = {
-    "tiny_yaw_stride1_guided": ("tiny", True, 60, {"stride": 1, "steps": 2, "guidance": True}),
-    "tiny_own_stride": ("tiny", False, 70, {"guidance": False}),
-    "realtime_stride1_k1": ("realtime", False, 150, {"stride": 1, "steps": 1, "guidance": False}),
-    "realtime_stride1_k2_guided": (
-        "realtime",
-        True,
-        24,
-        {"stride": 1, "steps": 2, "guidance": True},
-    ),
+# name: (config, frames, sampler options)
+CASES: dict[str, tuple[str, int, dict[str, Any]]] = {
+    "tiny_stride1_guided": ("tiny", 60, {"stride": 1, "steps": 2, "guidance": True}),
+    "tiny_own_stride": ("tiny", 70, {"guidance": False}),
+    "realtime_stride1_k1": ("realtime", 150, {"stride": 1, "steps": 1, "guidance": False}),
+    "realtime_stride1_k2_guided": ("realtime", 24, {"stride": 1, "steps": 2, "guidance": True}),
 }
 
 
@@ -78,25 +75,22 @@ def _scene() -> Scene:
     return Scene(points=np.concatenate([floor, box]).astype(np.float32), floor_height=0.0)
 
 
-def _config(name: str, remove_yaw: bool) -> S2FusionConfig:
-    cfg = get_config(name)
+def _model(name: str) -> S2Fusion:
+    run = get_config(name)
+    sampling = run.sampler
     if name == "realtime":  # recorded before realtime's sampling changed (a model change)
-        recorded = dataclasses.replace(
-            cfg.diffusion, steps=2, t_start=200, noise_init=True, fusion_sigma=0.0
-        )
-        prior = dataclasses.replace(cfg.prior, temperature=1.0)
-        cfg = dataclasses.replace(cfg, diffusion=recorded, prior=prior)
+        sampling = SamplerConfig(steps=2, t_start=200, noise_init=True, temperature=1.0)
     # Recorded before the hand alignment (a change of the published pose, tested on its own).
-    return dataclasses.replace(cfg, remove_yaw=remove_yaw, align_hands=False)
+    return S2Fusion(run.model, dataclasses.replace(sampling, align_hands=False)).eval()
 
 
 def run_case(name: str) -> dict[str, np.ndarray]:
-    cfg_name, remove_yaw, frames, options = CASES[name]
+    cfg_name, frames, options = CASES[name]
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         torch.manual_seed(0)
-        model = S2Fusion(_config(cfg_name, remove_yaw)).eval()
+        model = _model(cfg_name)
         pos, quat = _walking(frames)
         out = run_offline(model, pos, quat, _scene(), seed=3, **options)
     finally:
@@ -122,7 +116,7 @@ def test_sampler_output_equals_the_recorded_one(name: str, golden: dict[str, np.
 @pytest.mark.parametrize("cfg_name", ["tiny", "realtime"])
 def test_networks_computing_the_tail_only_give_the_full_outputs(cfg_name: str) -> None:
     torch.manual_seed(0)
-    model = S2Fusion(_config(cfg_name, False)).eval()
+    model = _model(cfg_name)
     n = model.cfg.window
     cond_dim = model.denoiser.frame_in.in_features - 132
     x, cond = torch.randn(2, n, 132), torch.randn(2, n, cond_dim)
@@ -153,7 +147,7 @@ if __name__ == "__main__":
 
 def test_the_crop_from_the_kept_subset_is_the_crop_of_the_whole_scene() -> None:
     torch.manual_seed(0)
-    model = S2Fusion(get_config("tiny")).eval()
+    model = _model("tiny")
     scene = _scene()
     sampler = StreamingSampler(model, scene, seed=5)
     cfg = model.cfg.scene

@@ -24,7 +24,8 @@ def _scene() -> Scene:
 
 def _sampler(scene: Scene) -> StreamingSampler:
     torch.manual_seed(0)
-    model = S2Fusion(get_config("tiny")).eval()
+    run = get_config("tiny")
+    model = S2Fusion(run.model, run.sampler).eval()
     sampler = StreamingSampler(model, scene, seed=4, stride=1, guidance=True)
     pos = np.array([[0.0, 1.6, 0.0], [0.3, 1.0, 0.1], [-0.3, 1.0, 0.1]], np.float32)
     quat = np.tile(np.array([0.0, 0.0, 0.0, 1.0], np.float32), (3, 1))
@@ -40,12 +41,12 @@ def test_a_crop_cut_from_its_recipe_is_the_crop_the_sampler_cuts() -> None:
     assert here is not None and recipe is not None
     assert recipe.crop is None and recipe.points is None and recipe.crop_spec is not None
     assert recipe.crop_key == here.crop_key
-    cut, world = materialize_crop(recipe, scene.points, get_config("tiny").scene)
+    cut, world = materialize_crop(recipe, scene.points, get_config("tiny").model.scene)
     assert here.crop is not None and cut.crop is not None
     assert torch.equal(cut.crop, here.crop)
     assert here.points is not None and cut.points is not None  # guidance: in this window's frame
     assert torch.equal(cut.points, here.points)
-    assert world.shape == (get_config("tiny").scene.n_points, 3)
+    assert world.shape == (get_config("tiny").model.scene.n_points, 3)
 
 
 def test_the_key_names_the_crop_by_what_decides_its_points() -> None:

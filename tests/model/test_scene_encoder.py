@@ -40,7 +40,7 @@ def test_ball_query_stays_in_radius() -> None:
 
 @pytest.mark.parametrize("name", ["tiny", "realtime"])
 def test_encoder_shapes_from_config(name: str) -> None:
-    cfg = get_config(name).scene
+    cfg = get_config(name).model.scene
     enc = SceneEncoder.from_config(cfg)
     out = enc(torch.randn(2, cfg.n_points, 3))
     assert out.shape == (2, cfg.out_dim)

@@ -16,17 +16,13 @@ from model.signals import (
     TRACKER_JOINTS,
     WindowFrame,
     denormalize_positions,
-    denormalize_rotations,
-    heading_yaw,
     normalize_positions,
-    normalize_rotations,
     normalize_window,
     sliding_windows,
     tracker_features,
     tracker_features_np,
     trackers_from_fk,
     window_starts,
-    yaw_matrix,
 )
 from model.skeleton import load_body
 from model.skeleton_torch import forward_kinematics
@@ -134,7 +130,6 @@ def test_normalize_window_moves_head_to_origin() -> None:
     pos[0, 0] = torch.tensor([2.0, 1.7, -3.0], dtype=torch.float64)
     rot_n, pos_n, frame = normalize_window(rots, pos)
     torch.testing.assert_close(frame.origin, torch.tensor([2.0, 0.0, -3.0], dtype=torch.float64))
-    assert frame.yaw is None
     torch.testing.assert_close(pos_n[0, 0], torch.tensor([0.0, 1.7, 0.0], dtype=torch.float64))
     torch.testing.assert_close(pos_n[3, 2] - pos_n[1, 1], pos[3, 2] - pos[1, 1])
     torch.testing.assert_close(rot_n, rots)
@@ -150,57 +145,26 @@ def test_normalize_window_measures_heights_from_the_floor() -> None:
     torch.testing.assert_close(denormalize_positions(lifted, frame)[..., 1], pos[..., 1] + 0.3)
 
 
-def test_remove_yaw_faces_head_forward() -> None:
-    # Head turned 90° to its left (+Z towards +X) and pitched down 30°: the yaw is π/2.
-    head = yaw_matrix(torch.tensor(math.pi / 2, dtype=torch.float64)) @ _rot_x(math.radians(30))
-    rots = torch.eye(3, dtype=torch.float64).repeat(2, 3, 1, 1)
-    rots[:, 0] = head
-    pos = torch.zeros(2, 3, 3, dtype=torch.float64)
-    pos[:, 0] = torch.tensor([1.0, 1.6, 1.0], dtype=torch.float64)
-    # The left hand 0.5 m ahead of the head along its heading (+X).
-    pos[0, 1] = torch.tensor([1.5, 1.2, 1.0], dtype=torch.float64)
-    rot_n, pos_n, frame = normalize_window(rots, pos, remove_yaw=True)
-    assert frame.yaw is not None
-    assert float(frame.yaw) == pytest.approx(math.pi / 2)
-    # After removing the yaw the left hand is 0.5 m straight ahead (+Z) of the head.
-    torch.testing.assert_close(pos_n[0, 1], torch.tensor([0.0, 1.2, 0.5], dtype=torch.float64))
-    torch.testing.assert_close(rot_n[0, 0], _rot_x(math.radians(30)))
-
-
-def test_heading_when_looking_straight_down() -> None:
-    # Forward axis vertical: the heading comes from the (horizontal) left axis.
-    down = yaw_matrix(torch.tensor(0.7, dtype=torch.float64)) @ _rot_x(math.pi / 2)
-    assert float(heading_yaw(down)) == pytest.approx(0.7)
-    # Exactly vertical forward (or exactly vertical left axis): still a finite gradient.
-    roll = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
-    for m in (_rot_x(math.pi / 2), roll):
-        m = m.clone().requires_grad_(True)
-        heading_yaw(m).backward()
-        assert m.grad is not None and torch.isfinite(m.grad).all()
-
-
-@given(seed=st.integers(0, 10_000), remove_yaw=st.booleans())
-def test_normalize_denormalize_round_trip(seed: int, remove_yaw: bool) -> None:
+@given(seed=st.integers(0, 10_000))
+def test_normalize_denormalize_round_trip(seed: int) -> None:
     rots = _random_rotations((2, 7, 3), seed=seed)
     g = torch.Generator().manual_seed(seed)
     pos = torch.randn(2, 7, 3, 3, generator=g, dtype=torch.float64) * 3
-    rot_n, pos_n, frame = normalize_window(rots, pos, remove_yaw=remove_yaw)
+    rot_n, pos_n, frame = normalize_window(rots, pos)
     assert frame.origin.shape == (2, 3)
     torch.testing.assert_close(denormalize_positions(pos_n, frame), pos)
-    torch.testing.assert_close(denormalize_rotations(rot_n, frame), rots)
-    # Root translation (..., T, 3) and one root orientation per frame (..., T, 3, 3) broadcast too.
+    torch.testing.assert_close(rot_n, rots)  # rotations are the same in both frames
+    # Root translation (..., T, 3) broadcasts too.
     torch.testing.assert_close(denormalize_positions(pos_n[:, :, 0], frame), pos[:, :, 0])
-    torch.testing.assert_close(denormalize_rotations(rot_n[:, :, 0], frame), rots[:, :, 0])
-    # The forward maps agree with normalize_window, for any points (e.g. a scene crop).
+    # The forward map agrees with normalize_window, for any points (e.g. a scene crop).
     torch.testing.assert_close(normalize_positions(pos, frame), pos_n)
-    torch.testing.assert_close(normalize_rotations(rots, frame), rot_n)
     cloud = torch.randn(2, 50, 3, generator=g, dtype=torch.float64)
     back = denormalize_positions(normalize_positions(cloud, frame), frame)
     torch.testing.assert_close(back, cloud)
 
 
 def test_denormalize_rejects_too_few_dims() -> None:
-    frame = WindowFrame(origin=torch.zeros(2, 4, 3), yaw=None)
+    frame = WindowFrame(origin=torch.zeros(2, 4, 3))
     with pytest.raises(ValueError, match="batch dims"):
         denormalize_positions(torch.zeros(2, 3), frame)
 

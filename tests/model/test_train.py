@@ -4,7 +4,6 @@ end-to-end smoke test of `s2stream train` + `s2stream evaluate` on the bundled C
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -14,12 +13,13 @@ import torch
 
 from model.augment import Augmentation
 from model.batch import Batch
-from model.checkpoint import load_checkpoint
+from model.checkpoint import load_checkpoint, run_config
 from model.config import get_config, with_overrides
-from model.dataset import MotionCache, WindowDataset, build_cache
+from model.dataset import WindowDataset
 from model.s2fusion import S2Fusion
-from model.train import LoopSettings, Part, lr_factor, parts_of, train
+from model.train import LoopSettings, Part, TrainState, lr_factor, parts_of, train
 from service.cli import main
+from tests.model.model_helpers import two_walk_windows
 
 CMU = Path(__file__).resolve().parents[2] / "assets" / "cmu"
 QUIET = LoopSettings(log_every=1, val_every=2, val_batches=1, ckpt_every=2, warmup=1)
@@ -27,12 +27,7 @@ QUIET = LoopSettings(log_every=1, val_every=2, val_batches=1, ckpt_every=2, warm
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> WindowDataset:
-    d = tmp_path_factory.mktemp("mocap")
-    shutil.copy(CMU / "02.asf", d / "02.asf")
-    for i in (1, 2):
-        shutil.copy(CMU / "02_01.amc.gz", d / f"02_0{i}.amc.gz")
-    cache: MotionCache = build_cache([d], tmp_path_factory.mktemp("cache"), log=lambda m: None)
-    return WindowDataset(cache, get_config("tiny"), val_fraction=0.5, seed=0, stride=4)
+    return two_walk_windows(tmp_path_factory)
 
 
 def _history(out: Path) -> list[dict]:
@@ -92,8 +87,6 @@ def test_cli_rejects_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "--steps must be positive" in capsys.readouterr().err
     assert main([*argv, "--config", "huge"]) == 2
     assert "unknown config" in capsys.readouterr().err
-    assert main([*argv, "--denoiser-from", str(tmp_path / "none.pt")]) == 2
-    assert "--denoiser-from: no checkpoint" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -105,7 +98,7 @@ def test_smoke_train_every_part_then_evaluate(tmp_path: Path) -> None:
     assert main([*train_args, "--out", str(out), "--steps", "2", "--val-fraction", "0"]) == 0
     for kind in ("s2fusion", "baseline"):
         _, meta = load_checkpoint(out / f"{kind}.pt")
-        assert meta["config"]["name"] == "tiny"
+        assert meta["config"]["model"]["name"] == "tiny"
     _, meta = load_checkpoint(out / "s2fusion.pt")
     assert meta["meta"]["done"] == ["pae", "prior", "denoiser"]
     parts = {r["part"] for r in _history(out)}
@@ -137,7 +130,7 @@ def test_init_from_copies_pae_and_prior_for_an_ablation(
     train("pae", data, cfg, full, steps=2, loop=QUIET, log=lambda m: None)
     train("prior", data, cfg, full, steps=2, loop=QUIET, log=lambda m: None, resume=True)
     src, _ = load_checkpoint(full / "s2fusion.pt")
-    no_scene = with_overrides(cfg, ["use_scene=false", "name=tiny-no-scene"])
+    no_scene = with_overrides(cfg, ["model.use_scene=false", "model.name=tiny-no-scene"])
     logs: list[str] = []
     train(
         "denoiser", data, no_scene, ablation, steps=2, loop=QUIET, log=logs.append,
@@ -154,45 +147,11 @@ def test_init_from_copies_pae_and_prior_for_an_ablation(
     assert torch.equal(model.feat_std, src.feat_std)
     assert any("copied from" in m for m in logs)
     # A part trained with other conditioning does not fit: a clear error, not a silent copy.
-    no_pae = with_overrides(cfg, ["use_pae=false"])
+    no_pae = with_overrides(cfg, ["model.use_pae=false"])
     with pytest.raises(ValueError, match="does not fit this config"):
         train(
             "denoiser", data, no_pae, tmp_path / "bad", steps=1, loop=QUIET, log=lambda m: None,
             init_from=full / "s2fusion.pt",
-        )  # fmt: skip
-
-
-def test_denoiser_from_starts_the_denoiser_from_the_baselines_transformer(
-    data: WindowDataset, tmp_path: Path
-) -> None:
-    # lr 0: the weights stay as the warm start left them, so the copy itself is checked.
-    cfg = with_overrides(get_config("tiny"), ["train.lr=0.0"])
-    base_dir, run = tmp_path / "base", tmp_path / "run"
-    train("baseline", data, cfg, base_dir, steps=2, loop=QUIET, log=lambda m: None)
-    train("pae", data, cfg, run, steps=1, loop=QUIET, log=lambda m: None)
-    logs: list[str] = []
-    train(
-        "denoiser", data, cfg, run, steps=2, loop=QUIET, log=logs.append, resume=True,
-        denoiser_from=base_dir / "baseline.pt",
-    )  # fmt: skip
-    model, meta = load_checkpoint(run / "s2fusion.pt")
-    base, _ = load_checkpoint(base_dir / "baseline.pt")
-    assert isinstance(model, S2Fusion)
-    for name, value in base.encoder.state_dict().items():
-        assert torch.equal(model.denoiser.encoder.state_dict()[name], value), name
-    assert meta["meta"]["denoiser_from"]["steps"] == 2
-    assert any("starts from the baseline" in m for m in logs)
-    # A denoiser that has trained keeps its weights on resume; a non-baseline source is refused.
-    logs.clear()
-    train(
-        "denoiser", data, cfg, run, steps=3, loop=QUIET, log=logs.append, resume=True,
-        denoiser_from=base_dir / "baseline.pt",
-    )  # fmt: skip
-    assert not any("starts from the baseline" in m for m in logs)
-    with pytest.raises(ValueError, match="not a baseline checkpoint"):
-        train(
-            "denoiser", data, cfg, tmp_path / "bad", steps=1, loop=QUIET, log=lambda m: None,
-            denoiser_from=run / "s2fusion.pt",
         )  # fmt: skip
 
 
@@ -213,16 +172,39 @@ def test_training_batches_take_the_cold_start_fraction_and_validation_does_not(
     assert {c for split, c in seen if split == "val"} == {0.0}
 
 
-def test_a_fresh_standardised_run_stores_the_motion_statistics(
+def test_a_resumed_run_takes_train_and_sampler_overrides_over_its_checkpoints_config(
     data: WindowDataset, tmp_path: Path
 ) -> None:
-    cfg = with_overrides(get_config("tiny"), ["diffusion.standardize=true"])
+    cfg = get_config("tiny")
     train("pae", data, cfg, tmp_path, steps=1, loop=QUIET, log=lambda m: None)
-    model, _ = load_checkpoint(tmp_path / "s2fusion.pt")
-    assert isinstance(model, S2Fusion) and model.motion_std is not None
-    assert model.motion_mean is not None and model.motion_mean.abs().sum() > 0
-    assert not torch.allclose(model.motion_std, torch.ones(132))
-    assert bool((model.motion_std >= torch.tensor(1e-2)).all())  # floored
+    logs: list[str] = []
+    other = with_overrides(cfg, ["train.lr=0.5"])  # the checkpoint's config wins over it
+    train(
+        "pae", data, other, tmp_path, steps=2, loop=QUIET, log=logs.append, resume=True,
+        overrides=["train.cooldown=4", "sampler.stride=2"],
+    )  # fmt: skip
+    assert any("resuming with the checkpoint's config 'tiny'" in m for m in logs)
+    model, meta = load_checkpoint(tmp_path / "s2fusion.pt")
+    run = run_config(meta)
+    assert run.train.cooldown == 4 and run.train.lr == cfg.train.lr
+    assert run.sampler.stride == 2 and model.sampling.stride == 2 and run.model == cfg.model
+    # Step 2 of 2 ran at the checkpoint's lr under the new cool-down: lr * (2 - 2 + 1) / 4.
+    assert _lr(tmp_path, "s2fusion", "pae") == pytest.approx(cfg.train.lr / 4)
+    with pytest.raises(ValueError, match="a resumed run keeps its architecture"):
+        train(
+            "pae", data, cfg, tmp_path, steps=3, loop=QUIET, log=lambda m: None, resume=True,
+            overrides=["model.use_scene=false"],
+        )  # fmt: skip
+
+
+def test_the_training_state_reads_the_state_files_of_before() -> None:
+    # A state written with the removed warm start: its record is dropped, the rest kept.
+    old = {"done": ["pae"], "steps": {"pae": 3}, "optim": {}, "denoiser_from": {"steps": 2}}
+    state = TrainState.from_dict(old)
+    assert state.to_dict() == {"done": ["pae"], "steps": {"pae": 3}, "optim": {}}
+    assert state.base("prior") == 0
+    state.init_from = {"file": "src.pt", "parts": ["prior"], "steps": {"prior": 5}}
+    assert state.base("prior") == 5 and TrainState.from_dict(state.to_dict()) == state
 
 
 def test_lr_factor_warms_up_holds_then_cools_down_to_one_over_cooldown() -> None:
@@ -303,7 +285,7 @@ def test_fine_tuning_every_part_from_a_checkpoint_trains_steps_more(
     assert isinstance(model, S2Fusion) and isinstance(source, S2Fusion)
     assert meta["meta"]["steps"] == {"pae": 2, "prior": 2, "denoiser": 4}
     assert meta["meta"]["init_from"]["steps"] == {"pae": 2, "prior": 2, "denoiser": 2}
-    assert model.cfg.train.mirror == 0.5
+    assert run_config(meta).train.mirror == 0.5
     assert any("fine-tuning from the copied 2 steps: 2 more" in m for m in logs)
     assert [r["step"] for r in _history(out) if r["split"] == "train"] == [3, 4]
     assert all(np.isfinite(r["loss"]) for r in _history(out))
@@ -376,7 +358,7 @@ def test_cli_fine_tunes_from_a_checkpoint_with_augmentation_settings(
     assert main([*tune, "--config", ckpt, *extra]) == 0
     _, meta = load_checkpoint(ft / "baseline.pt")
     assert meta["meta"]["steps"] == {"baseline": 2}
-    assert meta["config"]["name"] == "tiny" and meta["config"]["train"]["mirror"] == 0.5
+    assert meta["config"]["model"]["name"] == "tiny" and meta["config"]["train"]["mirror"] == 0.5
     assert meta["config"]["train"]["tracker_dropout"] == 0.1
     capsys.readouterr()
     assert main([*tune, "--config", ckpt, *extra]) == 0  # run again: nothing left to do

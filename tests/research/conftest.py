@@ -13,4 +13,4 @@ from tests.model.model_helpers import three_walk_clips
 def walk_windows(tmp_path_factory: pytest.TempPathFactory) -> WindowDataset:
     d = three_walk_clips(tmp_path_factory.mktemp("mocap"))
     cache = build_cache([d], tmp_path_factory.mktemp("cache"), log=lambda m: None)
-    return WindowDataset(cache, get_config("tiny"), val_fraction=0.34, seed=0, stride=4)
+    return WindowDataset(cache, get_config("tiny").model, val_fraction=0.34, seed=0, stride=4)

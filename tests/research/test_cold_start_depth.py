@@ -21,7 +21,8 @@ def test_rows_per_depth_with_the_padding_masked(
     walk_windows: WindowDataset, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     torch.manual_seed(0)
-    model = S2Fusion(get_config("tiny")).eval()
+    run = get_config("tiny")
+    model = S2Fusion(run.model, run.sampler).eval()
     n = model.cfg.window
     masks: list[Tensor] = []
     real = S2Fusion.sample
@@ -32,7 +33,7 @@ def test_rows_per_depth_with_the_padding_masked(
 
     monkeypatch.setattr(S2Fusion, "sample", spy)
     prior_sample = model.prior.sample
-    base = Baseline(get_config("tiny")).eval()
+    base = Baseline(run.model, run.sampler).eval()
     rows = depth_rows(model, walk_windows, base, [3, n], windows=4, last=2, seed=0)
     assert list(rows) == ["3", str(n)]
     assert set(rows["3"]) == {"s2fusion", "s2fusion_from_baseline", "prior_mean", "baseline"}

@@ -19,7 +19,8 @@ from tests.model.model_helpers import CMU, one_thread  # noqa: F401
 
 def test_split_partitions_the_streamed_frames(tmp_path: Path) -> None:
     torch.manual_seed(0)
-    save_checkpoint(tmp_path / "m.pt", S2Fusion(tiny()))
+    run = tiny()
+    save_checkpoint(tmp_path / "m.pt", S2Fusion(run.model, run.sampler), train=run.train)
     clip = load_ground_truth(CMU / "02_01.amc.gz", 30.0, CMU / "02.asf")
     first = slice(0, 10)
     short = dataclasses.replace(

@@ -29,9 +29,10 @@ def test_probe_separates_a_copying_denoiser_from_one_that_ignores_x_t(
     walk_windows: WindowDataset,
 ) -> None:
     torch.manual_seed(0)
-    model = S2Fusion(get_config("tiny")).eval()
+    run = get_config("tiny")
+    model = S2Fusion(run.model, run.sampler).eval()
     kw = {"windows": 6, "ts": [1, 40], "seed": 0}
-    plain = probe(model, walk_windows, Baseline(get_config("tiny")).eval(), **kw)  # type: ignore[arg-type]
+    plain = probe(model, walk_windows, Baseline(run.model, run.sampler).eval(), **kw)  # type: ignore[arg-type]
     assert set(plain) >= {"windows", "prior_sample", "prior_mean", "baseline", "sampler"}
     assert set(plain["denoiser_one_step_at_t"]) == {"1", "40"}  # type: ignore[arg-type]
     model.denoiser = _Copy(model.diffusion.alpha_bar)  # type: ignore[assignment]

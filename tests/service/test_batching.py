@@ -4,6 +4,7 @@ pass apart."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Callable
 
@@ -87,6 +88,10 @@ def test_a_backend_call_publishes_per_session_and_keys_tell_who_may_share() -> N
     b = SessionSampler(MODEL, SCENE, seed=2)
     fewer_steps = SessionSampler(MODEL, SCENE, seed=1, steps=1)
     assert a.batch_key == b.batch_key != fewer_steps.batch_key
+    # The stride and the crop's cell decide when and where a window is cut, not how it is
+    # sampled: sessions that differ in them still share a forward pass.
+    other = dataclasses.replace(MODEL.sampling, stride=4, cache_region=0.5, floor_anchor=False)
+    assert SessionSampler(MODEL, SCENE, other, seed=3).batch_key == a.batch_key
     for k in range(3):
         f = _frame(k)
         a.add(f.positions, f.orientations, f.t_capture_ns)
@@ -104,7 +109,7 @@ def test_the_worker_and_the_sampler_alone_give_one_pose_per_window_seed() -> Non
     """Sampling that is not deterministic (prior τ 1, noised start, K 2): the service path
     (worker → in-process backend, beside another session) and the sampler's own `push` draw the
     same noise for the same window, from (session seed, window index) alone."""
-    assert MODEL.cfg.prior.temperature == 1.0 and MODEL.cfg.diffusion.noise_init
+    assert MODEL.sampling.temperature == 1.0 and MODEL.sampling.noise_init
     worker = ModelWorker(max_batch=4, threads=1)
     out: dict[int, list[PublishedFrame]] = {7: [], 8: []}
     jobs = {

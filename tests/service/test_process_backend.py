@@ -54,7 +54,7 @@ def process_backend() -> Iterator[ProcessBackend]:
 def test_the_process_backend_publishes_what_the_in_process_one_does(
     process_backend: ProcessBackend,
 ) -> None:
-    assert MODEL.cfg.prior.temperature == 1.0 and MODEL.cfg.diffusion.noise_init
+    assert MODEL.sampling.temperature == 1.0 and MODEL.sampling.noise_init
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as the model process: the same float rounding
     try:

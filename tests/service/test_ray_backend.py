@@ -96,7 +96,7 @@ def stream(backend: ModelBackend, frames: list[AssembledFrame]) -> list[PoseFram
 
 
 def test_the_ray_backend_publishes_what_the_in_process_one_does(cluster: str) -> None:
-    assert MODEL.cfg.prior.temperature == 1.0 and MODEL.cfg.diffusion.noise_init
+    assert MODEL.sampling.temperature == 1.0 and MODEL.sampling.noise_init
     assert MODEL.uses_scene  # the replica cuts and encodes the crops itself
     frames = demo_frames(40)
     backend = RayBackend(RayOptions(app="s2-equal"), runtime="torch", threads=1)
