@@ -293,6 +293,11 @@ class StreamingSampler:
         self.last_run: WindowRun | None = None
         self._feet: FootContact | None = None  # the feet's contact after the last published frame
         self._support = Support.of(scene)  # the scene's surfaces above its floor, for the feet
+        # Samplers with equal keys may have their windows sampled in one `sample_batch`. Fixed
+        # for the sampler's life (its sampling, scene and inpainting are), so built once here
+        # rather than for every window.
+        points = scene is not None and self.sampling.guided
+        self.batch_key = BatchKey(id(self.model), _batch_part(self.sampling), inpaint, points)
 
     @property
     def pending(self) -> int:
@@ -307,12 +312,6 @@ class StreamingSampler:
     def window_fill(self) -> float:
         """Share of the window that holds real frames, 0 to 1."""
         return self.frames_held / self.window
-
-    @property
-    def batch_key(self) -> BatchKey:
-        """Samplers with equal keys may have their windows sampled in one `sample_batch`."""
-        points = self.scene is not None and self.sampling.guided
-        return BatchKey(id(self.model), _batch_part(self.sampling), self.inpaint, points)
 
     def add(
         self, positions: np.ndarray, quats: np.ndarray, t_capture_ns: int | None = None
